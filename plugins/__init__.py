@@ -1,0 +1,1 @@
+"""Built-in tocd-bench plugins, installed as the package ``tocd_bench_plugins``."""

@@ -1,0 +1,429 @@
+"""Privileged expert: the autopilot that plays the paper's Roach expert and labels training data.
+
+It reads the world's privileged state (route, actors, lights) and drives with
+
+* **lateral control**: pure pursuit on the route polyline, with a look-ahead
+  distance growing with speed, converted to ``steer`` through the vehicle's
+  maximum steering angle;
+* **longitudinal control**: a PID on a target speed. The target comes from a
+  speed profile along the route ahead, the minimum of the speed limit, a
+  curvature limit ``sqrt(a_lat / kappa)`` and comfortable-deceleration ramps
+  ``v^2 <= v_c^2 + 2 a_comf (s_c - s)`` towards every constraint point
+  ``(s_c, v_c)``: red (and stoppable yellow) lights on the route, pedestrians in
+  or predicted to enter its path, vehicles ahead (time gap + minimum gap) and
+  parked cars that block the lane.
+
+After every :meth:`ExpertAgent.act` the agent stores an :class:`ExpertPlan` in
+``last_plan``: the action, the positions it expects to reach at the next
+``plan_slots`` slots (ego frame, x forward, y right [m]) and its target speed.
+Everything is deterministic.
+"""
+
+from __future__ import annotations
+
+import bisect
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from tocd_bench.base import Action, Agent, EdgeObservation, PluginConfig, Route
+from tocd_bench.registry import register_agent
+
+_KIND_VEHICLE, _KIND_PARKED, _KIND_PEDESTRIAN = 0, 1, 2
+_KIND_CODES = {"vehicle": _KIND_VEHICLE, "parked": _KIND_PARKED, "pedestrian": _KIND_PEDESTRIAN}
+_ROUTE_PAD = 80.0  # [m] straight extension past the goal, so that previews never run out
+_EPS = 1e-6
+
+
+@dataclass
+class ExpertConfig(PluginConfig):
+    """Expert parameters (defaults tuned on the ``pymunk_town`` training towns)."""
+
+    # lateral: pure pursuit
+    lookahead_min: float = 3.0  # [m] look-ahead distance at standstill
+    lookahead_gain: float = 0.6  # [s] extra look-ahead per m/s of speed
+    lookahead_max: float = 10.0  # [m]
+    wheelbase: float = 2.7  # [m] used when the world does not report its own
+    max_steer_angle: float = 0.6  # [rad] wheel angle at |steer| = 1, if the world does not say
+    # speed profile
+    speed_factor: float = 1.0  # [-] cruise speed as a fraction of the speed limit
+    lateral_accel: float = 2.0  # [m/s^2] comfortable lateral acceleration in turns
+    curvature_window: float = 4.0  # [m] arc length over which route curvature is averaged
+    comfort_decel: float = 2.5  # [m/s^2] deceleration of every stop ramp
+    plan_accel: float = 1.5  # [m/s^2] acceleration assumed by the planned waypoints
+    yellow_decel: float = 3.5  # [m/s^2] stop for yellow only if this suffices
+    horizon: float = 50.0  # [m] route preview length
+    speed_preview: float = 0.3  # [s] target speed read this far ahead, to cover control lag
+    stop_speed: float = 0.3  # [m/s] targets below this mean "stand still"
+    # constraints
+    stop_line_margin: float = 1.0  # [m] front bumper to the stop line when stopped
+    time_gap: float = 1.2  # [s] time gap to a lead vehicle
+    min_gap: float = 3.0  # [m] bumper-to-bumper gap at standstill (vehicles, parked cars)
+    gap_gain: float = 0.5  # [1/s] speed reduction per metre of gap deficit
+    pedestrian_margin: float = 3.0  # [m] front bumper to a pedestrian's path when stopped
+    lateral_margin: float = 0.4  # [m] clearance added to the half widths for "in path"
+    prediction_time: float = 2.0  # [s] how far ahead actors' motion is extrapolated
+    prediction_steps: int = 5  # [-] samples of that extrapolation (including t = 0)
+    # longitudinal PID on speed error [m/s]
+    kp: float = 0.6  # [1/(m/s)]
+    ki: float = 0.15  # [1/m]
+    kd: float = 0.0  # [s/m]
+    integral_max: float = 2.0  # [m] anti-windup clamp of the integral
+    brake_gain: float = 1.0  # [-] brake per unit of negative PID output
+    max_throttle: float = 0.8  # [-]
+    slot: float = 0.05  # [s] slot duration tau (PID time step, plan spacing)
+    # plan
+    plan_slots: int = 40  # [-] future slots covered by the planned waypoints
+
+
+@dataclass
+class ExpertPlan:
+    """What the expert decided at one slot (training labels).
+
+    Parameters
+    ----------
+    action : Action
+        The control it returned.
+    waypoints : numpy.ndarray
+        ``[plan_slots, 2]`` float32 positions it expects to reach at slots
+        ``t + 1 .. t + plan_slots`` (``t`` the capture slot), ego frame of slot
+        ``t``: x forward, y right [m]. They lie on the route centre line, spaced
+        by the planned speed profile.
+    speeds : numpy.ndarray
+        ``[plan_slots]`` float32 planned speed at those slots [m/s].
+    target_speed : float
+        The speed the PID tracks now [m/s].
+    reason : str
+        The binding constraint of the target speed: ``limit``, ``curve``,
+        ``light``, ``pedestrian``, ``vehicle`` or ``static``.
+    """
+
+    action: Action
+    waypoints: np.ndarray
+    speeds: np.ndarray
+    target_speed: float
+    reason: str
+
+
+class _RouteCache:
+    """Per-episode route arrays: points padded past the goal, arc length, tangents, curve limit.
+
+    Scalar look-ups (projection, look-ahead point) use the Python-list copies:
+    ``bisect`` on a list is far cheaper than a NumPy call on one element.
+    """
+
+    def __init__(self, route: Route, lateral_accel: float, window: float) -> None:
+        pts = np.asarray(route.points, dtype=np.float64)
+        seg = np.diff(pts, axis=0)
+        keep = np.concatenate([[True], np.linalg.norm(seg, axis=1) > _EPS])
+        pts = pts[keep]
+        seg = np.diff(pts, axis=0)
+        last = seg[-1] / np.linalg.norm(seg[-1])
+        pts = np.concatenate([pts, pts[-1] + last * np.arange(1.0, _ROUTE_PAD + 1.0)[:, None]])
+        seg = np.diff(pts, axis=0)
+        ds = np.linalg.norm(seg, axis=1)
+        self.points = pts  # [N, 2]
+        self.s = np.concatenate([[0.0], np.cumsum(ds)])  # [N]
+        tan = seg / ds[:, None]
+        self.tangent = np.concatenate([tan, tan[-1:]])  # [N, 2] forward unit tangent
+        heading = np.unwrap(np.arctan2(tan[:, 1], tan[:, 0]))
+        # turning per point, averaged over `window` metres, is the curvature [1/m]
+        dtheta = np.concatenate([[0.0], np.diff(heading), [0.0]])
+        spacing = max(float(np.median(ds)), 0.1)
+        k = max(int(round(window / spacing)), 1)
+        kappa = np.abs(np.convolve(dtheta, np.ones(k) / (k * spacing), mode="same"))
+        self.v2_curve = lateral_accel / np.maximum(kappa, _EPS)  # [N] (m/s)^2
+        self.s_list = self.s.tolist()
+        self.px, self.py = pts[:, 0].tolist(), pts[:, 1].tolist()
+        self.tx, self.ty = self.tangent[:, 0].tolist(), self.tangent[:, 1].tolist()
+
+    def point_at(self, s: float) -> tuple[float, float]:
+        """Route point at arc length ``s`` [m] (linear interpolation)."""
+        i = min(max(bisect.bisect_right(self.s_list, s) - 1, 0), len(self.s_list) - 2)
+        s0, s1 = self.s_list[i], self.s_list[i + 1]
+        w = min(max((s - s0) / (s1 - s0), 0.0), 1.0)
+        return (self.px[i] + w * (self.px[i + 1] - self.px[i]),
+                self.py[i] + w * (self.py[i + 1] - self.py[i]))
+
+    def locate(self, x: float, y: float, s_hint: float) -> tuple[float, int]:
+        """Arc length [m] of the projection of ``(x, y)`` on the route near ``s_hint``, and
+        the index of the segment it falls on."""
+        s_list, px, py, tx, ty = self.s_list, self.px, self.py, self.tx, self.ty
+        h = bisect.bisect_right(s_list, s_hint) - 1
+        best, best_s, best_i = math.inf, 0.0, 0
+        for i in range(max(h - 4, 0), min(h + 6, len(s_list) - 1)):
+            dx, dy = x - px[i], y - py[i]
+            along = min(max(dx * tx[i] + dy * ty[i], 0.0), s_list[i + 1] - s_list[i])
+            ox, oy = dx - along * tx[i], dy - along * ty[i]
+            d = ox * ox + oy * oy
+            if d < best:
+                best, best_s, best_i = d, s_list[i] + along, i
+        return best_s, best_i
+
+
+@register_agent("expert", config=ExpertConfig)
+class ExpertAgent(Agent):
+    """Privileged autopilot: pure pursuit + PID on a constraint-aware speed profile.
+
+    ``last_plan`` (an :class:`ExpertPlan`) describes the latest :meth:`act`; it is
+    computed on first access, so that evaluation runs never pay for it.
+    """
+
+    consumes = frozenset({"privileged"})
+
+    def __init__(self, cfg: ExpertConfig) -> None:
+        super().__init__(cfg)
+        self.cfg: ExpertConfig = cfg
+        self._route: _RouteCache | None = None
+        self._route_key: int | None = None
+        self._t = np.linspace(0.0, cfg.prediction_time, max(cfg.prediction_steps, 1))
+        self._plan_t = cfg.slot * np.arange(1, cfg.plan_slots + 1)
+        self._reset_state()
+
+    def _reset_state(self) -> None:
+        self._integral = 0.0
+        self._prev_err = 0.0
+        self._yellow: dict[int, bool] = {}  # light id -> stop decision of this yellow phase
+        self._plan: ExpertPlan | None = None
+        self._plan_inputs: tuple | None = None
+
+    def reset(self, route: Route) -> None:
+        self._reset_state()
+        self._set_route(route)
+
+    def _set_route(self, route: Route) -> None:
+        self._route = _RouteCache(route, self.cfg.lateral_accel, self.cfg.curvature_window)
+        self._route_key = id(route.points)
+
+    @property
+    def last_plan(self) -> ExpertPlan | None:
+        """The plan behind the latest :meth:`act` (``None`` before the first)."""
+        if self._plan is None and self._plan_inputs is not None:
+            self._plan = self._make_plan(*self._plan_inputs)
+        return self._plan
+
+    # ------------------------------------------------------------------ main
+
+    def act(self, obs: EdgeObservation) -> Action:
+        """Drive one slot from ``obs.privileged`` (a ``PrivilegedState``).
+
+        Input
+        -----
+        obs : EdgeObservation
+            ``privileged`` must be the world's privileged state at the frame's capture slot.
+
+        Output
+        ------
+        Action
+            Steer in [-1, 1], throttle and brake in [0, 1].
+        """
+        p = obs.privileged
+        if p is None:
+            raise ValueError("the expert needs the privileged world state (obs.privileged)")
+        if self._route is None or self._route_key != id(p.route.points):
+            self._set_route(p.route)
+        cfg, r = self.cfg, self._route
+        ego = p.ego
+        ex, ey = float(ego.position[0]), float(ego.position[1])
+        ch, sh = math.cos(ego.heading), math.sin(ego.heading)
+        speed = max(float(ego.velocity[0]) * ch + float(ego.velocity[1]) * sh, 0.0)
+        half_len, half_wid = 0.5 * ego.length, 0.5 * ego.width
+        wheelbase = float(getattr(p, "wheelbase", cfg.wheelbase))
+        max_steer = float(getattr(p, "max_steer_angle", cfg.max_steer_angle))
+
+        s_ego, i0 = r.locate(ex, ey, float(p.route_s[p.route_index]))
+        # route window: the ego's segment start to `horizon` ahead
+        i1 = min(bisect.bisect_right(r.s_list, s_ego + cfg.horizon) + 1, len(r.s_list))
+        ws = r.s[i0:i1]
+
+        # ---- speed profile: caps per window point, then ramps towards constraints
+        cruise2 = (cfg.speed_factor * float(p.speed_limit)) ** 2
+        curve = r.v2_curve[i0:i1]
+        v2cap = np.minimum(curve, cruise2)
+        why = (curve < cruise2).astype(np.int8)  # index into `labels`: 0 limit, 1 curve
+        cons: list[tuple[float, float, str]] = []  # (s_c [m], v_c [m/s], reason)
+        self._light_constraints(p, s_ego, speed, half_len, cons)
+        if p.actors:
+            self._actor_constraints(p, s_ego, speed, half_len, half_wid, i0, i1, cons)
+        target, reason, v2prof = self._profile(s_ego, speed, ws, v2cap, why, cons)
+
+        # ---- lateral: pure pursuit from the rear axle
+        lookahead = min(cfg.lookahead_min + cfg.lookahead_gain * speed, cfg.lookahead_max)
+        gx, gy = r.point_at(s_ego + lookahead)
+        dx, dy = gx - ex, gy - ey
+        fx = dx * ch + dy * sh + 0.5 * wheelbase  # forward of the rear axle
+        fy = dx * sh - dy * ch  # right
+        curvature = 2.0 * fy / max(fx * fx + fy * fy, _EPS)  # > 0 turns right
+        steer = min(max(math.atan(wheelbase * curvature) / max_steer, -1.0), 1.0)
+
+        # ---- longitudinal: PID on the speed error, full brake to hold a standstill
+        err = target - speed
+        if target < cfg.stop_speed and speed < cfg.stop_speed:
+            self._integral, self._prev_err = 0.0, 0.0
+            action = Action(steer=steer, throttle=0.0, brake=1.0)
+        else:
+            self._integral = min(max(self._integral + err * cfg.slot, -cfg.integral_max),
+                                 cfg.integral_max)
+            deriv = (err - self._prev_err) / cfg.slot
+            self._prev_err = err
+            u = cfg.kp * err + cfg.ki * self._integral + cfg.kd * deriv
+            if u >= 0.0:
+                action = Action(steer=steer, throttle=min(u, cfg.max_throttle), brake=0.0)
+            else:
+                action = Action(steer=steer, throttle=0.0, brake=min(-u * cfg.brake_gain, 1.0))
+
+        self._plan = None
+        self._plan_inputs = (action, s_ego, speed, target, reason, ws, v2prof, ex, ey, ch, sh)
+        return action
+
+    # ------------------------------------------------------------------ constraints
+
+    def _light_constraints(self, p, s_ego: float, speed: float, half_len: float,
+                           cons: list[tuple[float, float, str]]) -> None:
+        """Stop points before red lights, and before yellow ones it can stop for comfortably."""
+        cfg = self.cfg
+        front = s_ego + half_len
+        for s_line, lid in p.route_lights:
+            if s_line < front - 0.5:
+                continue  # already across (a little overlap still counts as at the line)
+            if s_line > s_ego + cfg.horizon:
+                break
+            light = p.lights[lid]
+            if light.state == "yellow":
+                # decided once per yellow phase: re-deciding while braking would flip to "go"
+                stop = self._yellow.get(lid)
+                if stop is None:
+                    dist = s_line - cfg.stop_line_margin - front
+                    need = speed * speed / (2.0 * dist) if dist > 0 else math.inf
+                    reach = (s_line - front) < speed * float(light.time_to_change)
+                    stop = need <= cfg.yellow_decel or not reach
+                    self._yellow[lid] = stop
+            else:
+                self._yellow.pop(lid, None)
+                stop = light.state == "red"
+            if stop:
+                cons.append((s_line - cfg.stop_line_margin - half_len, 0.0, "light"))
+
+    def _actor_constraints(self, p, s_ego: float, speed: float, half_len: float,
+                           half_wid: float, i0: int, i1: int,
+                           cons: list[tuple[float, float, str]]) -> None:
+        """Constraints from actors in the path now, or predicted to enter it ahead."""
+        cfg, r = self.cfg, self._route
+        actors = p.actors
+        pos = np.array([a.position for a in actors], dtype=np.float64)  # [M, 2]
+        vel = np.array([a.velocity for a in actors], dtype=np.float64)  # [M, 2]
+        geo = np.array([(a.heading, a.length, a.width) for a in actors], dtype=np.float64)
+        kind = np.array([_KIND_CODES.get(a.kind, _KIND_VEHICLE) for a in actors])
+        moving = kind != _KIND_PARKED
+        samples = pos[:, None, :] + (vel * moving[:, None])[:, None, :] * self._t[None, :, None]
+        # only actors with a sample near the window's bounding box can be in the path
+        wpts = r.points[i0:i1]
+        reach = half_wid + cfg.lateral_margin + 0.5 * float(geo[:, 1].max())
+        lo, hi = wpts.min(axis=0) - reach, wpts.max(axis=0) + reach
+        near = ((samples >= lo) & (samples <= hi)).all(axis=2).any(axis=1)
+        if not near.any():
+            return
+        idx = np.flatnonzero(near)
+        samples, vel, geo, kind, moving = samples[idx], vel[idx], geo[idx], kind[idx], moving[idx]
+        m, nt = samples.shape[:2]
+        flat = samples.reshape(-1, 2)  # [M*T, 2]
+        d2 = ((flat[:, None, :] - wpts[None, :, :]) ** 2).sum(axis=2)  # [M*T, W]
+        j = np.argmin(d2, axis=1)
+        rel = flat - wpts[j]
+        tj = r.tangent[i0:i1][j]
+        along = rel[:, 0] * tj[:, 0] + rel[:, 1] * tj[:, 1]
+        lat = rel[:, 1] * tj[:, 0] - rel[:, 0] * tj[:, 1]
+        s_proj = (r.s[i0:i1][j] + along).reshape(m, nt)
+        # footprint half extents across and along the route, from the heading relative to it
+        dh = geo[:, 0:1] - np.arctan2(tj[:, 1], tj[:, 0]).reshape(m, nt)
+        cs, sn = np.abs(np.cos(dh)), np.abs(np.sin(dh))
+        across = 0.5 * (geo[:, 1:2] * sn + geo[:, 2:3] * cs)
+        lengthwise = 0.5 * (geo[:, 1:2] * cs + geo[:, 2:3] * sn)
+        inside = (np.abs(lat).reshape(m, nt) < half_wid + across + cfg.lateral_margin) & (
+            np.abs(along).reshape(m, nt) < 2.0  # beyond the window's ends otherwise
+        )
+        ahead = s_proj > s_ego
+        # in the path now: follow a vehicle at its speed along the route, stop for the rest
+        for i in np.flatnonzero(inside[:, 0] & ahead[:, 0]).tolist():
+            rear = float(s_proj[i, 0] - lengthwise[i, 0]) - half_len
+            if kind[i] == _KIND_PEDESTRIAN:
+                cons.append((rear - cfg.pedestrian_margin, 0.0, "pedestrian"))
+                continue
+            t0 = tj[i * nt]
+            v_along = max(float(vel[i, 0] * t0[0] + vel[i, 1] * t0[1]), 0.0) * moving[i]
+            why = "vehicle" if kind[i] == _KIND_VEHICLE else "static"
+            gap = rear - s_ego - cfg.min_gap - cfg.time_gap * speed
+            if gap >= 0.0:
+                cons.append((s_ego + gap, v_along, why))
+            else:  # closer than wished: drop below its speed to open the gap again
+                cons.append((s_ego, max(v_along + cfg.gap_gain * gap, 0.0), why))
+        # not in the path now but predicted to enter it ahead: stop short of the entry
+        entering = ~inside[:, 0] & moving & (inside & ahead).any(axis=1)
+        for i in np.flatnonzero(entering).tolist():
+            k = int(np.argmax(inside[i] & ahead[i]))
+            ped = kind[i] == _KIND_PEDESTRIAN
+            margin = cfg.pedestrian_margin if ped else cfg.min_gap
+            cons.append((float(s_proj[i, k] - lengthwise[i, k]) - half_len - margin, 0.0,
+                         "pedestrian" if ped else "vehicle"))
+
+    def _profile(self, s_ego: float, speed: float, ws: np.ndarray, v2cap: np.ndarray,
+                 why: np.ndarray, cons: list[tuple[float, float, str]]
+                 ) -> tuple[float, str, np.ndarray]:
+        """Target speed [m/s], its reason and the squared-speed profile ``[W]`` on ``ws``.
+
+        A cap ``v2cap[j]`` at ``ws[j]`` or a constraint ``(s_c, v_c)`` bounds the speed
+        at ``s`` before it by ``v^2 <= v_j^2 + 2 a (s_j - s)``, and past a constraint
+        by ``v_c``; the reverse cumulative minimum of ``v_j^2 + 2 a s_j`` applies them all.
+        """
+        cfg = self.cfg
+        a2 = 2.0 * cfg.comfort_decel
+        labels = ["limit", "curve"]
+        if cons:
+            v2cap, why = v2cap.copy(), why.copy()
+            for sc, vc, label in cons:
+                labels.append(label)
+                code, vc2 = len(labels) - 1, vc * vc
+                jb = bisect.bisect_right(ws, sc) - 1  # last window point before s_c
+                lower = v2cap[jb + 1:] > vc2
+                v2cap[jb + 1:][lower] = vc2
+                why[jb + 1:][lower] = code
+                if jb >= 0:
+                    at = vc2 + a2 * (sc - ws[jb])
+                    if at < v2cap[jb]:
+                        v2cap[jb], why[jb] = at, code
+        ramp = v2cap + a2 * ws
+        v2prof = np.maximum(np.minimum.accumulate(ramp[::-1])[::-1] - a2 * ws, 0.0)
+        # read `speed_preview` seconds ahead, which covers the lag of the speed loop
+        s_read = s_ego + cfg.speed_preview * speed
+        k = min(max(bisect.bisect_right(ws, s_read) - 1, 0), len(ws) - 2)
+        w = min(max((s_read - ws[k]) / (ws[k + 1] - ws[k]), 0.0), 1.0)
+        target = math.sqrt((1.0 - w) * v2prof[k] + w * v2prof[k + 1])
+        if target < cfg.stop_speed:
+            target = 0.0
+        reason = labels[int(why[k + int(np.argmin(ramp[k:]))])]
+        return target, reason, v2prof
+
+    # ------------------------------------------------------------------ plan
+
+    def _make_plan(self, action: Action, s_ego: float, speed: float, target: float,
+                   reason: str, ws: np.ndarray, v2prof: np.ndarray, ex: float, ey: float,
+                   ch: float, sh: float) -> ExpertPlan:
+        """Future positions at each slot: the profile, capped by an acceleration ramp
+        from the current speed, integrated in time along the route."""
+        cfg, r = self.cfg, self._route
+        ahead = ws > s_ego
+        s_grid = np.concatenate([[s_ego], ws[ahead]])
+        v2 = np.concatenate([[speed * speed], v2prof[ahead]])
+        v2 = np.minimum(v2, speed * speed + 2.0 * cfg.plan_accel * (s_grid - s_ego))
+        v = np.sqrt(v2)
+        # constant acceleration between points: dt = 2 ds / (v_a + v_b); a stop never ends
+        dt = 2.0 * np.diff(s_grid) / np.maximum(v[:-1] + v[1:], 1e-3)
+        t_grid = np.concatenate([[0.0], np.cumsum(dt)])
+        s_k = np.interp(self._plan_t, t_grid, s_grid)
+        v_k = np.interp(self._plan_t, t_grid, v)
+        x = np.interp(s_k, r.s, r.points[:, 0]) - ex
+        y = np.interp(s_k, r.s, r.points[:, 1]) - ey
+        wp = np.stack([x * ch + y * sh, x * sh - y * ch], axis=1).astype(np.float32)
+        return ExpertPlan(action=action, waypoints=wp, speeds=v_k.astype(np.float32),
+                          target_speed=target, reason=reason)

@@ -1,0 +1,28 @@
+"""Noiseless channel: h = 1, no noise."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from tocd_bench.base import Channel, ChannelOutput, PluginConfig
+from tocd_bench.registry import register_channel
+
+
+@dataclass
+class IdealConfig(PluginConfig):
+    pass
+
+
+@register_channel("ideal", config=IdealConfig)
+class IdealChannel(Channel):
+    """Every symbol arrives as sent (h = 1, noise variance 0)."""
+
+    def transmit(self, symbols: np.ndarray) -> ChannelOutput:
+        n = symbols.shape[0]
+        return ChannelOutput(
+            symbols=symbols.astype(np.complex64, copy=False),
+            csi=np.ones(n, dtype=np.complex64),
+            noise_var=np.zeros(n, dtype=np.float32),
+        )

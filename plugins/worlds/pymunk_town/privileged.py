@@ -1,0 +1,105 @@
+"""Privileged world state of ``pymunk_town``: what the expert sees and image agents never do.
+
+World frame: x east, y north [m]; headings counter-clockwise from +x [rad].
+Ego frame (used for waypoints and target points): x forward, y right [m].
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from tocd_bench.base import Route
+
+
+@dataclass
+class ActorState:
+    """One actor at one slot.
+
+    Parameters
+    ----------
+    id : int
+        Stable identifier within the episode.
+    kind : str
+        ``"vehicle"`` (moving NPC), ``"parked"`` (static obstacle) or ``"pedestrian"``.
+    position : numpy.ndarray
+        ``[2]`` centre [m].
+    heading : float
+        [rad].
+    velocity : numpy.ndarray
+        ``[2]`` [m/s].
+    length, width : float
+        Footprint [m].
+    """
+
+    id: int
+    kind: str
+    position: np.ndarray
+    heading: float
+    velocity: np.ndarray
+    length: float
+    width: float
+
+
+@dataclass
+class LightState:
+    """A traffic light controlling one approach lane of an intersection.
+
+    Parameters
+    ----------
+    id : int
+        Identifier (``Event.other_id`` of a red-light infraction).
+    stop_line : numpy.ndarray
+        ``[2, 2]`` end points of the stop line across the controlled lane [m].
+    state : str
+        ``"green"``, ``"yellow"`` or ``"red"``.
+    time_to_change : float
+        Seconds until the state changes [s].
+    """
+
+    id: int
+    stop_line: np.ndarray
+    state: str
+    time_to_change: float
+
+
+@dataclass
+class PrivilegedState:
+    """Everything the privileged expert may use at one slot.
+
+    Parameters
+    ----------
+    slot : int
+        Slot index.
+    ego : ActorState
+        The ego vehicle.
+    route : Route
+        The episode's route (dense polyline and commands).
+    route_s : numpy.ndarray
+        ``[N]`` cumulative arc length of ``route.points`` [m].
+    route_index : int
+        Index of the route point the ego has progressed to.
+    route_lights : list[tuple[float, int]]
+        ``(arc length of the stop line along the route [m], light id)`` for every
+        light the route passes, in route order.
+    lights : dict[int, LightState]
+        All traffic lights.
+    actors : list[ActorState]
+        All other actors.
+    lane_width : float
+        [m].
+    speed_limit : float
+        [m/s].
+    """
+
+    slot: int
+    ego: ActorState
+    route: Route
+    route_s: np.ndarray
+    route_index: int
+    route_lights: list[tuple[float, int]]
+    lights: dict[int, LightState]
+    actors: list[ActorState] = field(default_factory=list)
+    lane_width: float = 3.5
+    speed_limit: float = 8.0

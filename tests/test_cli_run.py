@@ -1,0 +1,101 @@
+"""`tocd-bench run`: single jobs, sweeps, records, reproducibility and one-line errors."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from tocd_bench.cli import main
+
+SLOT = f"plugins.paths=[{Path(__file__).parent / 'fixtures' / 'slot_plugins'}]"
+BASE = [SLOT, "world=slot_line", "agent=slot_echo", "progress=false"]
+VOLATILE = {"wall_time_s", "timing_ms_per_slot", "git_commit"}
+
+
+def strip(obj):
+    if isinstance(obj, dict):
+        return {k: strip(v) for k, v in obj.items() if k not in VOLATILE}
+    if isinstance(obj, list):
+        return [strip(v) for v in obj]
+    return obj
+
+
+def records(folder: Path) -> list[dict]:
+    return [json.loads(p.read_text()) for p in sorted(folder.rglob("record.json"))]
+
+
+def test_single_run_writes_one_record_and_prints_table(tmp_path, capsys) -> None:
+    assert main(["run", *BASE, f"hydra.run.dir={tmp_path}"]) == 0
+    (rec,) = records(tmp_path)
+    assert rec["status"] == "ok"
+    assert rec["choices"] == {"world": "slot_line", "codec": "raw", "channel": "ideal",
+                              "agent": "slot_echo"}
+    # 2 towns? no: the test split has one town, 2 routes, 1 weather, 3 repetitions
+    assert len(rec["episodes"]) == 6
+    ep = rec["episodes"][0]
+    for key in ("town", "route", "weather", "repetition", "seed", "driving_score",
+                "route_completion", "infraction_penalty", "infractions", "infraction_list",
+                "slots", "wall_time_s"):
+        assert key in ep
+    assert rec["summary"]["episodes"] == 6
+    assert rec["versions"]["plugins"]["world"]["source"].startswith("folder")
+    assert "DS" in capsys.readouterr().out
+
+
+def test_same_config_same_record_whatever_the_launcher(tmp_path) -> None:
+    sweep = ["delay.uplink=0,2"]
+    assert main(["run", "-m", *BASE, *sweep, f"hydra.sweep.dir={tmp_path / 'basic'}"]) == 0
+    assert main(["run", "-m", *BASE, *sweep, "hydra/launcher=joblib",
+                 "hydra.launcher.n_jobs=2", f"hydra.sweep.dir={tmp_path / 'joblib'}"]) == 0
+    assert main(["run", *BASE, "delay.uplink=2", f"hydra.run.dir={tmp_path / 'single'}"]) == 0
+    basic, joblib = records(tmp_path / "basic"), records(tmp_path / "joblib")
+    assert len(basic) == len(joblib) == 2
+    for a, b in zip(basic, joblib, strict=True):
+        assert strip(a["episodes"]) == strip(b["episodes"])
+        assert a["config"] == b["config"]
+    (single,) = records(tmp_path / "single")
+    assert strip(single["episodes"]) == strip(basic[1]["episodes"])
+
+
+def test_failed_sweep_point_is_recorded_and_the_sweep_goes_on(tmp_path, capsys) -> None:
+    code = main(["run", "-m", *BASE, "loop.failure_policy=hold,bogus",
+                 f"hydra.sweep.dir={tmp_path}"])
+    assert code == 1
+    recs = records(tmp_path)
+    assert sorted(r["status"] for r in recs) == ["failed", "ok"]
+    failed = next(r for r in recs if r["status"] == "failed")
+    assert "failure_policy" in failed["error"]
+    captured = capsys.readouterr()
+    assert "failed job" in captured.err
+
+
+@pytest.mark.parametrize(
+    ("overrides", "message"),
+    [
+        (["codec=rwa"], "unknown codec 'rwa' (did you mean 'raw'?); available:"),
+        (["agent=nobody"], "unknown agent 'nobody'"),
+        (["eval.repetitions=abc"], "eval.repetitions"),
+        (["delay.uplink=1.5"], "delay.uplink"),
+        (["eval.repetiton=2"], "repetiton"),
+        (["agent=slot_latent"], "needs latent but codec 'raw' delivers image"),
+        (["eval.towns=[nowhere]"], "unknown town 'nowhere'; choose from"),
+        (["eval.weathers=[fog]"], "unknown weather 'fog'; choose from"),
+        (["eval.routes=[9]"], "unknown route 9"),
+    ],
+)
+def test_bad_input_gives_one_line_error(tmp_path, capsys, overrides, message) -> None:
+    args = [a for a in BASE if not a.startswith(tuple(o.split("=")[0] + "=" for o in overrides))]
+    code = main(["run", *args, *overrides, f"hydra.run.dir={tmp_path}"])
+    err = capsys.readouterr().err.strip()
+    assert code != 0
+    assert len(err.splitlines()) == 1, err
+    assert err.startswith("error: ")
+    assert message in err
+    assert "Traceback" not in err
+
+
+def test_debug_shows_the_traceback(tmp_path) -> None:
+    with pytest.raises(ValueError, match="unknown weather"):
+        main(["--debug", "run", *BASE, "eval.weathers=[fog]", f"hydra.run.dir={tmp_path}"])

@@ -1,0 +1,21 @@
+# Primary config of `tocd-bench run`. Keys, types and defaults are in
+# tocd_bench/config/schema.py; plugin groups (world, codec, channel, agent)
+# come from the plugins' dataclass configs in Hydra's ConfigStore.
+defaults:
+  - run_schema
+  - world: pymunk_town
+  - codec: raw
+  - channel: ideal
+  - agent: expert
+  - _self_
+  - override hydra/job_logging: disabled
+  - override hydra/hydra_logging: disabled
+
+hydra:
+  run:
+    dir: outputs/${now:%Y-%m-%d}/${now:%H-%M-%S}
+  sweep:
+    dir: multirun/${now:%Y-%m-%d}/${now:%H-%M-%S}
+    subdir: ${hydra.job.num}
+  job:
+    chdir: false

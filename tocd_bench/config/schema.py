@@ -1,0 +1,57 @@
+"""Typed schema of the primary config: every key of ``tocd-bench run`` outside the plugin groups.
+
+Stored in Hydra's ConfigStore as ``run_schema`` and placed first in ``run.yaml``'s
+defaults list, so a typo (``eval.repetition=2``) or a wrong type
+(``delay.uplink=abc``) fails at composition with the key named.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+from tocd_bench.base import Delay
+from tocd_bench.link import LinkConfig
+from tocd_bench.score import ScoreConfig
+
+
+@dataclass
+class EvalConfig:
+    """Evaluation protocol; ``None`` means the world's own default."""
+
+    towns: list[str] | None = None  # default: the world's test towns
+    routes: list[int] | None = None  # default: each town's fixed evaluation routes
+    weathers: list[str] | None = None  # default: all the world's weathers
+    repetitions: int = 3
+    seed: int = 0  # base of every episode seed
+
+
+@dataclass
+class LoopConfig:
+    failure_policy: str = "hold"  # hold | grey | skip, when a frame fails to decode
+
+
+@dataclass
+class PluginsConfig:
+    paths: list[str] = field(default_factory=list)  # extra drop-in plugin folders
+
+
+@dataclass
+class RunConfig:
+    world: Any = None
+    codec: Any = None
+    channel: Any = None
+    agent: Any = None
+    delay: Delay = field(default_factory=Delay)  # [slots]
+    link: LinkConfig = field(default_factory=LinkConfig)
+    loop: LoopConfig = field(default_factory=LoopConfig)
+    eval: EvalConfig = field(default_factory=EvalConfig)
+    score: ScoreConfig = field(default_factory=ScoreConfig)
+    plugins: PluginsConfig = field(default_factory=PluginsConfig)
+    progress: bool = True  # rich progress bars
+
+
+def store() -> None:
+    from hydra.core.config_store import ConfigStore
+
+    ConfigStore.instance().store(name="run_schema", node=RunConfig)

@@ -1,0 +1,32 @@
+"""Turning exceptions into the one-line messages users see."""
+
+from __future__ import annotations
+
+
+def _own_line(exc: BaseException) -> str:
+    msg = getattr(exc, "msg", None)  # OmegaConf errors keep the bare message here
+    text = str(msg if isinstance(msg, str) and msg else exc).strip()
+    first = text.splitlines()[0] if text else type(exc).__name__
+    key = getattr(exc, "full_key", None)
+    if key and str(key) not in first:
+        first = f"{first} (key {key})"
+    return first
+
+
+def one_line(exc: BaseException) -> str:
+    """One line naming what went wrong: the message and the causes that add to it.
+
+    Hydra wraps the real problem (a type error on one key, a missing option) in a
+    composition error; both lines matter ("Error merging override x=abc" says
+    which override, the cause says why), so the chain is joined with ": ".
+    """
+    parts: list[str] = []
+    seen: set[int] = set()
+    current: BaseException | None = exc
+    while current is not None and id(current) not in seen:
+        seen.add(id(current))
+        line = _own_line(current)
+        if line and not any(line in p for p in parts):
+            parts.append(line)
+        current = current.__cause__ or current.__context__
+    return ": ".join(parts)

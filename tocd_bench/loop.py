@@ -1,0 +1,313 @@
+"""The time-slotted closed loop: vehicle -> uplink -> edge -> agent -> downlink -> vehicle.
+
+One slot is one world step of ``world.tau`` seconds. A frame captured at slot t
+reaches the edge at ``t + delay.eu``; the command the agent decides at slot s is
+executed at ``s + delay.agent + delay.downlink + delay.control``. Messages in
+flight wait in slot-indexed queues, so any split of the delay is exact. The loop
+knows no concrete plugin: it talks to the four bases of :mod:`tocd_bench.base`.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+
+from tocd_bench.base import (
+    Action,
+    Agent,
+    Channel,
+    ChannelOutput,
+    Codec,
+    Decoded,
+    Delay,
+    EdgeObservation,
+    Measurements,
+    Observation,
+    World,
+)
+from tocd_bench.link import DigitalLink
+from tocd_bench.score import ScoreConfig, ScoreTracker
+
+FAILURE_POLICIES = ("hold", "grey", "skip")
+STAGES = ("encode", "link", "decode", "agent", "world", "score")
+
+
+class PluginRuntimeError(RuntimeError):
+    """A plugin raised or returned garbage during an episode."""
+
+
+def episode_seed(base: int, town: str, route: int, weather: str, repetition: int) -> int:
+    """A 63-bit seed from the episode's identity, independent of sweep order and parallelism."""
+    key = f"{base}|{town}|{route}|{weather}|{repetition}".encode()
+    return int.from_bytes(hashlib.sha256(key).digest()[:8], "little") >> 1
+
+
+def check_pairing(codec: Codec, agent: Agent, codec_name: str, agent_name: str) -> None:
+    """Refuse, before any episode, an agent that needs what the codec cannot deliver."""
+    deliverable = {codec.delivers, "privileged"}
+    missing = set(agent.consumes) - deliverable
+    if missing:
+        raise ValueError(
+            f"agent {agent_name!r} needs {', '.join(sorted(missing))} but codec {codec_name!r} "
+            f"delivers {codec.delivers}; pick a codec that delivers {', '.join(sorted(missing))}"
+        )
+
+
+@dataclass
+class Arrival:
+    """A frame as the edge holds it."""
+
+    decoded: Decoded
+    measurements: Measurements
+    privileged: Any
+    csi: ChannelOutput | None
+    captured: int
+
+
+@dataclass
+class EpisodeStats:
+    """Link and timing counters of one episode."""
+
+    frames: int = 0
+    failed_frames: int = 0
+    blocks: int = 0
+    block_errors: int = 0
+    channel_uses: int = 0
+    staleness_sum: int = 0
+    idle_slots: int = 0
+    stage_s: dict[str, float] = field(default_factory=lambda: dict.fromkeys(STAGES, 0.0))
+
+
+class ClosedLoop:
+    """Runs episodes of one (world, codec, channel, agent) configuration.
+
+    Parameters
+    ----------
+    world, codec, channel, agent
+        Built plugins.
+    names : dict[str, str]
+        Plugin name per kind, for error messages.
+    link : DigitalLink
+        Carries byte payloads.
+    delay : Delay
+        Delay split [slots].
+    failure_policy : str
+        ``hold`` (keep the last good frame), ``grey`` (a mid-grey frame with the new
+        measurements) or ``skip`` (no command this slot; the vehicle keeps the last one).
+    score : ScoreConfig
+        Driving-score rules.
+    """
+
+    def __init__(
+        self,
+        world: World,
+        codec: Codec,
+        channel: Channel,
+        agent: Agent,
+        names: dict[str, str],
+        link: DigitalLink,
+        delay: Delay,
+        failure_policy: str,
+        score: ScoreConfig,
+    ) -> None:
+        if failure_policy not in FAILURE_POLICIES:
+            raise ValueError(
+                f"unknown loop.failure_policy {failure_policy!r}; "
+                f"choose from {', '.join(FAILURE_POLICIES)}"
+            )
+        for key, value in asdict(delay).items():
+            if not isinstance(value, int) or value < 0:
+                raise ValueError(f"delay.{key} must be a whole number of slots >= 0, got {value!r}")
+        check_pairing(codec, agent, names["codec"], names["agent"])
+        self.world, self.codec, self.channel, self.agent = world, codec, channel, agent
+        self.names, self.link, self.delay = names, link, delay
+        self.failure_policy, self.score_cfg = failure_policy, score
+
+    def _fail(self, kind: str, exc: BaseException) -> PluginRuntimeError:
+        return PluginRuntimeError(
+            f"{kind} plugin {self.names[kind]!r} raised {type(exc).__name__}: {exc}"
+        )
+
+    def _transmit(
+        self, image: np.ndarray, stats: EpisodeStats
+    ) -> tuple[Decoded, ChannelOutput | None]:
+        clock = time.perf_counter
+        t0 = clock()
+        try:
+            payload = self.codec.encode(image)
+        except Exception as exc:
+            raise self._fail("codec", exc) from exc
+        t1 = clock()
+        csi: ChannelOutput | None = None
+        try:
+            if payload.symbols is not None:
+                csi = self.channel.transmit(payload.symbols)
+                if not (np.isfinite(csi.symbols).all() and np.isfinite(csi.noise_var).all()):
+                    raise PluginRuntimeError(
+                        f"channel plugin {self.names['channel']!r} returned NaN or Inf symbols; "
+                        "check its config (e.g. snr_db)"
+                    )
+                payload.symbols = csi.symbols
+                stats.channel_uses += int(payload.symbols.shape[0])
+            else:
+                assert payload.data is not None, "a codec payload carries data or symbols"
+                payload.data, report, csi = self.link.send(payload.data, self.channel)
+                stats.channel_uses += report.channel_uses
+                stats.blocks += report.blocks
+                stats.block_errors += report.block_errors
+        except PluginRuntimeError:
+            raise
+        except Exception as exc:
+            raise self._fail("channel", exc) from exc
+        t2 = clock()
+        try:
+            decoded = self.codec.decode(payload, csi)
+        except Exception as exc:
+            raise self._fail("codec", exc) from exc
+        t3 = clock()
+        stats.stage_s["encode"] += t1 - t0
+        stats.stage_s["link"] += t2 - t1
+        stats.stage_s["decode"] += t3 - t2
+        return decoded, csi
+
+    def run_episode(
+        self,
+        town: str,
+        route: int,
+        weather: str,
+        repetition: int,
+        base_seed: int,
+        on_slots: Callable[[int], None] | None = None,
+    ) -> dict[str, Any]:
+        """Drive one episode; returns its result row (see :mod:`tocd_bench.results`)."""
+        seed = episode_seed(base_seed, town, route, weather, repetition)
+        world_seed, codec_ss, channel_ss, agent_ss = np.random.SeedSequence(seed).spawn(4)
+        self.codec.seed(np.random.default_rng(codec_ss))
+        self.channel.seed(np.random.default_rng(channel_ss))
+        self.agent.seed(np.random.default_rng(agent_ss))
+        started = time.perf_counter()
+        clock = time.perf_counter
+        stats = EpisodeStats()
+        try:
+            obs, info = self.world.reset(
+                int(world_seed.generate_state(1)[0]),
+                {"town": town, "route": route, "weather": weather},
+            )
+        except ValueError:
+            raise
+        except Exception as exc:
+            raise self._fail("world", exc) from exc
+        tracker = ScoreTracker(self.score_cfg, info["route"], self.world.tau)
+        self.agent.reset(info["route"])
+
+        delay = self.delay
+        uplink: dict[int, Arrival] = {}
+        commands: dict[int, Action] = {}
+        current: Arrival | None = None
+        newest_sent = -1
+        action = Action(brake=1.0)  # until the first command arrives
+        reason: str | None = None
+        completed = False
+        slot = 0
+        while True:
+            obs_now: Observation = obs
+            decoded, csi = self._transmit(obs_now.image, stats)
+            stats.frames += 1
+            if not decoded.ok:
+                stats.failed_frames += 1
+            uplink[slot + delay.eu] = Arrival(
+                decoded, obs_now.measurements, obs_now.privileged, csi, slot
+            )
+
+            arrived = uplink.pop(slot, None)
+            act_now = True
+            if arrived is not None:
+                newest_sent = arrived.captured
+                if arrived.decoded.ok:
+                    current = arrived
+                elif self.failure_policy == "grey":
+                    grey = np.full_like(obs_now.image, 128)
+                    current = Arrival(
+                        Decoded(image=grey), arrived.measurements, arrived.privileged,
+                        arrived.csi, arrived.captured,
+                    )
+                elif self.failure_policy == "skip":
+                    act_now = False
+            if current is None:
+                act_now = False
+            t0 = clock()
+            if act_now:
+                assert current is not None
+                stale = newest_sent - current.captured
+                stats.staleness_sum += stale
+                edge_obs = EdgeObservation(
+                    now=slot,
+                    measurements=current.measurements,
+                    delay=delay,
+                    image=current.decoded.image,
+                    latent=current.decoded.latent,
+                    csi=current.csi,
+                    privileged=current.privileged,
+                    stale=stale,
+                )
+                try:
+                    command = self.agent.act(edge_obs)
+                except Exception as exc:
+                    raise self._fail("agent", exc) from exc
+                commands[slot + delay.agent + delay.downlink + delay.control] = command.clipped()
+            else:
+                stats.idle_slots += 1
+            t1 = clock()
+            action = commands.pop(slot, action)
+            try:
+                obs, _, terminated, truncated, info = self.world.step(action)
+            except Exception as exc:
+                raise self._fail("world", exc) from exc
+            t2 = clock()
+            reason = tracker.update(slot, info["step"])
+            stats.stage_s["agent"] += t1 - t0
+            stats.stage_s["world"] += t2 - t1
+            stats.stage_s["score"] += clock() - t2
+            slot += 1
+            if on_slots is not None and slot % 100 == 0:
+                on_slots(100)
+            if terminated:
+                completed = True
+                break
+            if reason is not None or truncated:
+                reason = reason or "truncated"
+                break
+        if on_slots is not None:
+            on_slots(slot % 100)
+
+        score = tracker.finish(completed, reason)
+        wall = time.perf_counter() - started
+        pixels = int(np.prod(obs.image.shape))
+        row: dict[str, Any] = {
+            "town": town,
+            "route": route,
+            "weather": weather,
+            "repetition": repetition,
+            "seed": seed,
+            **asdict(score),
+            "slots": slot,
+            "wall_time_s": wall,
+            "link": {
+                "frames": stats.frames,
+                "failed_frames": stats.failed_frames,
+                "frame_failure_rate": stats.failed_frames / max(stats.frames, 1),
+                "blocks": stats.blocks,
+                "block_errors": stats.block_errors,
+                "channel_uses_per_frame": stats.channel_uses / max(stats.frames, 1),
+                "bandwidth_ratio": stats.channel_uses / max(stats.frames, 1) / pixels,
+                "mean_staleness_slots": stats.staleness_sum / max(slot - stats.idle_slots, 1),
+                "idle_slots": stats.idle_slots,
+            },
+            "timing_ms_per_slot": {k: 1e3 * v / max(slot, 1) for k, v in stats.stage_s.items()},
+        }
+        return row

@@ -1,0 +1,159 @@
+"""One driving job: build the plugins a config names, run its protocol, write its record."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any
+
+from omegaconf import DictConfig, OmegaConf
+
+from tocd_bench import registry
+from tocd_bench.base import Delay, World
+from tocd_bench.errors import one_line
+from tocd_bench.link import DigitalLink, LinkConfig
+from tocd_bench.loop import ClosedLoop
+from tocd_bench.results import collect_versions, git_commit, summarise, write_record
+from tocd_bench.score import ScoreConfig
+
+
+def to_dataclass(cls: type, node: Any) -> Any:
+    """A typed dataclass instance from a config node (checked against ``cls``)."""
+    return OmegaConf.to_object(OmegaConf.merge(OmegaConf.structured(cls), node))
+
+
+def episodes_of(cfg: DictConfig, world: World) -> list[dict[str, Any]]:
+    """The protocol's episodes, each validated by the world before any runs."""
+    ev = cfg.eval
+    towns = list(ev.towns) if ev.towns is not None else world.towns("test")
+    weathers = list(ev.weathers) if ev.weathers is not None else world.weathers()
+    if ev.repetitions < 1:
+        raise ValueError(f"eval.repetitions must be >= 1, got {ev.repetitions}")
+    plan = []
+    for town in towns:
+        world.validate({"town": town, "route": None, "weather": weathers[0]})
+        routes = list(ev.routes) if ev.routes is not None else world.routes(town)
+        for route in routes:
+            for weather in weathers:
+                world.validate({"town": town, "route": route, "weather": weather})
+                for rep in range(ev.repetitions):
+                    plan.append({"town": town, "route": route, "weather": weather,
+                                 "repetition": rep})
+    return plan
+
+
+def _plugin_versions(cfg: DictConfig, built: dict[str, Any]) -> dict[str, dict[str, str]]:
+    out = {}
+    for kind, plugin in built.items():
+        info = registry.get(kind, cfg[kind].name)
+        module = __import__(info.module, fromlist=["_"])
+        version = getattr(module, "__version__", None)
+        if kind == "world":
+            version = plugin.version()
+        out[kind] = {"name": info.name, "source": info.source, "module": info.module,
+                     "version": str(version) if version is not None else ""}
+    return out
+
+
+def drive_job(cfg: DictConfig) -> str:
+    """Hydra task: run the protocol of ``cfg``; returns the job's output folder.
+
+    A failure is recorded (``status: failed`` with a one-line error, and the
+    episodes finished so far) rather than raised, so the other points of a sweep
+    run; the CLI reports it. With ``--debug`` it re-raises after recording.
+    """
+    import os
+
+    from hydra.core.hydra_config import HydraConfig
+    from hydra.types import RunMode
+
+    hydra_cfg = HydraConfig.get()
+    out = Path(hydra_cfg.runtime.output_dir)
+    multirun = hydra_cfg.mode == RunMode.MULTIRUN
+    record: dict[str, Any] = {
+        "schema": 1,
+        "kind": "drive",
+        "status": "running",
+        "error": None,
+        "config": OmegaConf.to_container(cfg, resolve=True),
+        "choices": {k: cfg[k].name for k in registry.KINDS},
+        "overrides": list(hydra_cfg.overrides.task),
+        "versions": collect_versions(),
+        "git_commit": git_commit(),
+        "seeds": {"eval.seed": int(cfg.eval.seed)},
+        "episodes": [],
+        "summary": {},
+    }
+    started = time.perf_counter()
+    try:
+        registry.discover(list(cfg.plugins.paths))
+        built = {kind: registry.create(kind, cfg[kind]) for kind in registry.KINDS}
+        record["versions"]["plugins"] = _plugin_versions(cfg, built)
+        loop = ClosedLoop(
+            world=built["world"], codec=built["codec"], channel=built["channel"],
+            agent=built["agent"], names=record["choices"],
+            link=DigitalLink(to_dataclass(LinkConfig, cfg.link)),
+            delay=to_dataclass(Delay, cfg.delay),
+            failure_policy=cfg.loop.failure_policy,
+            score=to_dataclass(ScoreConfig, cfg.score),
+        )
+        plan = episodes_of(cfg, built["world"])
+        show = bool(cfg.progress) and not (
+            multirun and "joblib" in str(hydra_cfg.launcher.get("_target_", ""))
+        )
+        _run_plan(loop, plan, int(cfg.eval.seed), record, show, label=_label(record))
+        built["world"].close()
+        record["status"] = "ok"
+    except Exception as exc:
+        record["status"] = "failed"
+        record["error"] = one_line(exc)
+        _finish(out, record, started)
+        if os.environ.get("TOCD_DEBUG") == "1" or os.environ.get("HYDRA_FULL_ERROR") == "1":
+            raise
+        return str(out)
+    _finish(out, record, started)
+    return str(out)
+
+
+def _label(record: dict[str, Any]) -> str:
+    c = record["choices"]
+    return f"{c['agent']} · {c['codec']} · {c['channel']}"
+
+
+def _finish(out: Path, record: dict[str, Any], started: float) -> None:
+    record["summary"] = summarise(record["episodes"])
+    record["wall_time_s"] = time.perf_counter() - started
+    write_record(out, record)
+
+
+def _run_plan(
+    loop: ClosedLoop,
+    plan: list[dict[str, Any]],
+    seed: int,
+    record: dict[str, Any],
+    show: bool,
+    label: str,
+) -> None:
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    console = Console(stderr=True)
+    columns = (
+        TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
+        TextColumn("episodes · {task.fields[rate]:>6.0f} slots/s · DS {task.fields[ds]}"),
+        TimeElapsedColumn(),
+    )
+    with Progress(*columns, console=console, disable=not show, transient=False) as progress:
+        task = progress.add_task(label, total=len(plan), rate=0.0, ds="-")
+        t0, slots = time.perf_counter(), 0
+
+        def on_slots(n: int) -> None:
+            nonlocal slots
+            slots += n
+            progress.update(task, rate=slots / max(time.perf_counter() - t0, 1e-9))
+
+        for ep in plan:
+            row = loop.run_episode(**ep, base_seed=seed, on_slots=on_slots)
+            record["episodes"].append(row)
+            mean = sum(e["driving_score"] for e in record["episodes"]) / len(record["episodes"])
+            progress.update(task, advance=1, ds=f"{mean:5.1f}")
