@@ -83,6 +83,10 @@ def test_failed_sweep_point_is_recorded_and_the_sweep_goes_on(tmp_path, capsys) 
         (["eval.towns=[nowhere]"], "unknown town 'nowhere'; choose from"),
         (["eval.weathers=[fog]"], "unknown weather 'fog'; choose from"),
         (["eval.routes=[9]"], "unknown route 9"),
+        (["codec=slot_symbols", "codec.crash_at=5"],
+         "codec plugin 'slot_symbols' raised RuntimeError: boom at the crash slot"),
+        (["codec=slot_symbols", "channel=slot_nan"],
+         "channel plugin 'slot_nan' returned NaN or Inf symbols"),
     ],
 )
 def test_bad_input_gives_one_line_error(tmp_path, capsys, overrides, message) -> None:
@@ -94,6 +98,24 @@ def test_bad_input_gives_one_line_error(tmp_path, capsys, overrides, message) ->
     assert err.startswith("error: ")
     assert message in err
     assert "Traceback" not in err
+
+
+def test_failed_job_keeps_the_episodes_it_finished(tmp_path, capsys) -> None:
+    # route 0 lasts 40 slots and route 1 50: a crash at slot 45 hits route 1 only
+    code = main(["run", *BASE, "codec=slot_symbols", "codec.crash_at=45",
+                 f"hydra.run.dir={tmp_path}"])
+    assert code == 2
+    assert "boom" in capsys.readouterr().err
+    (rec,) = records(tmp_path)
+    assert rec["status"] == "failed" and "boom" in rec["error"]
+    assert [(e["route"], e["repetition"]) for e in rec["episodes"]] == [(0, 0), (0, 1), (0, 2)]
+
+
+def test_submitit_launcher_runs_the_sweep(tmp_path) -> None:
+    code = main(["run", "-m", *BASE, "delay.uplink=0,1", "hydra/launcher=submitit_local",
+                 f"hydra.sweep.dir={tmp_path}"])
+    assert code == 0
+    assert [r["status"] for r in records(tmp_path)] == ["ok", "ok"]
 
 
 def test_debug_shows_the_traceback(tmp_path) -> None:

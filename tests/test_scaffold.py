@@ -24,6 +24,8 @@ NAMES = {kind: f"tocd_scaffold_{kind}" for kind in KINDS}
 def sandbox(monkeypatch, tmp_path):
     monkeypatch.chdir(tmp_path)
     monkeypatch.delenv(registry.PATH_ENV, raising=False)
+    for debug in ("TOCD_DEBUG", "HYDRA_FULL_ERROR"):  # they turn one-line errors into raises
+        monkeypatch.delenv(debug, raising=False)
     with registry_sandbox() as state:
         yield state
 
@@ -117,6 +119,10 @@ def test_scaffold_codec_drives_with_the_default_world_and_agent(sandbox, scaffol
         "run", f"codec={NAMES['codec']}", f"plugins.paths=[{scaffolds}]",
         f"eval.towns=[{town}]", f"eval.routes=[{world.routes(town)[0]}]",
         f"eval.weathers=[{world.weathers()[0]}]", "eval.repetitions=1", "progress=false",
+        # A short episode (route timeout after 3 s) with no traffic keeps the test fast;
+        # it still takes the codec's bytes through the loop every slot.
+        "score.timeout_initial_s=3.0", "score.timeout_s_per_m=0.0",
+        "world.n_vehicles=0", "world.n_pedestrians=0", "world.n_parked=0",
         f"hydra.run.dir={tmp_path / 'job'}",
     ])
     out = capsys.readouterr()

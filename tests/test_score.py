@@ -227,9 +227,3 @@ def test_unknown_event_kind_is_refused():
         tracker.update(
             0, StepInfo((0.0, 0.0), 0.0, True, [Event("collision_pedestrain", 0, (0, 0))])
         )
-
-
-def test_from_cfg_names_a_typo():
-    assert ScoreConfig.from_cfg({"blocked_time_s": 30.0}).blocked_time_s == 30.0
-    with pytest.raises(ValueError, match="score.blocked_time.*did you mean 'blocked_time_s'"):
-        ScoreConfig.from_cfg({"blocked_time": 30.0})

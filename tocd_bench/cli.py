@@ -28,6 +28,13 @@ for module in (run, table, plugins, new):
     module.register(app)
 
 
+@app.callback()
+def _options(
+    debug: bool = typer.Option(False, "--debug", help="Show full tracebacks on errors."),
+) -> None:
+    """Handled in :func:`main` before parsing, so that it works anywhere on the line."""
+
+
 
 def _debug() -> bool:
     return os.environ.get("HYDRA_FULL_ERROR") == "1" or os.environ.get("TOCD_DEBUG") == "1"
@@ -44,9 +51,20 @@ def _show_usage_error(exc: TyperException) -> None:
 def main(argv: list[str] | None = None) -> int:
     """Run the CLI in-process; returns the exit code (tests call this)."""
     args = list(sys.argv[1:] if argv is None else argv)
+    previous = os.environ.get("TOCD_DEBUG")
     if "--debug" in args:
         args.remove("--debug")
-        os.environ["TOCD_DEBUG"] = "1"
+        os.environ["TOCD_DEBUG"] = "1"  # read by jobs, which may run in worker processes
+    try:
+        return _main(args)
+    finally:
+        if previous is None:
+            os.environ.pop("TOCD_DEBUG", None)
+        else:
+            os.environ["TOCD_DEBUG"] = previous
+
+
+def _main(args: list[str]) -> int:
     try:
         code = app(args=args, prog_name="tocd-bench", standalone_mode=False)
     except SystemExit as exc:

@@ -220,7 +220,9 @@ def _load_folder(folder: Path) -> None:
     """Import every ``*.py`` of ``folder`` and of its kind sub-folders as top-level modules.
 
     Putting the folder itself on ``sys.path`` (rather than loading files under a
-    synthetic name) is what lets joblib workers unpickle the plugin classes.
+    synthetic name) is what lets joblib workers unpickle the plugin classes; adding it
+    to ``PYTHONPATH`` too does the same for launchers that start fresh interpreters
+    (submitit, SLURM).
     """
     folder = folder.expanduser().resolve()
     source = f"folder {folder}"
@@ -238,6 +240,9 @@ def _load_folder(folder: Path) -> None:
     for root in roots:
         if str(root) not in sys.path:
             sys.path.insert(0, str(root))
+        env_path = os.environ.get("PYTHONPATH", "").split(os.pathsep)
+        if str(root) not in env_path:
+            os.environ["PYTHONPATH"] = os.pathsep.join([str(root), *filter(None, env_path)])
         kind_hint = _kind_of_folder(root.name) if root != folder else "unknown"
         for file in sorted(root.glob("*.py")):
             if file.name.startswith(("_", "test_")):

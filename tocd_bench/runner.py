@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 import time
 from pathlib import Path
 from typing import Any
@@ -13,7 +14,7 @@ from tocd_bench.base import Delay, World
 from tocd_bench.errors import one_line
 from tocd_bench.link import DigitalLink, LinkConfig
 from tocd_bench.loop import ClosedLoop
-from tocd_bench.results import collect_versions, git_commit, summarise, write_record
+from tocd_bench.results import make_record, write_record
 from tocd_bench.score import ScoreConfig
 
 
@@ -62,7 +63,6 @@ def drive_job(cfg: DictConfig) -> str:
     episodes finished so far) rather than raised, so the other points of a sweep
     run; the CLI reports it. With ``--debug`` it re-raises after recording.
     """
-    import os
 
     from hydra.core.hydra_config import HydraConfig
     from hydra.types import RunMode
@@ -70,28 +70,18 @@ def drive_job(cfg: DictConfig) -> str:
     hydra_cfg = HydraConfig.get()
     out = Path(hydra_cfg.runtime.output_dir)
     multirun = hydra_cfg.mode == RunMode.MULTIRUN
-    record: dict[str, Any] = {
-        "schema": 1,
-        "kind": "drive",
-        "status": "running",
-        "error": None,
-        "config": OmegaConf.to_container(cfg, resolve=True),
-        "choices": {k: cfg[k].name for k in registry.KINDS},
-        "overrides": list(hydra_cfg.overrides.task),
-        "versions": collect_versions(),
-        "git_commit": git_commit(),
-        "seeds": {"eval.seed": int(cfg.eval.seed)},
-        "episodes": [],
-        "summary": {},
-    }
+    choices = {k: str(cfg[k].name) for k in registry.KINDS}
+    episodes: list[dict[str, Any]] = []
+    versions: dict[str, Any] = {}
+    error: str | None = None
     started = time.perf_counter()
     try:
         registry.discover(list(cfg.plugins.paths))
         built = {kind: registry.create(kind, cfg[kind]) for kind in registry.KINDS}
-        record["versions"]["plugins"] = _plugin_versions(cfg, built)
+        versions["plugins"] = _plugin_versions(cfg, built)
         loop = ClosedLoop(
             world=built["world"], codec=built["codec"], channel=built["channel"],
-            agent=built["agent"], names=record["choices"],
+            agent=built["agent"], names=choices,
             link=DigitalLink(to_dataclass(LinkConfig, cfg.link)),
             delay=to_dataclass(Delay, cfg.delay),
             failure_policy=cfg.loop.failure_policy,
@@ -101,27 +91,25 @@ def drive_job(cfg: DictConfig) -> str:
         show = bool(cfg.progress) and not (
             multirun and "joblib" in str(hydra_cfg.launcher.get("_target_", ""))
         )
-        _run_plan(loop, plan, int(cfg.eval.seed), record, show, label=_label(record))
+        label = f"{choices['agent']} · {choices['codec']} · {choices['channel']}"
+        _run_plan(loop, plan, int(cfg.eval.seed), episodes, show, label)
         built["world"].close()
-        record["status"] = "ok"
     except Exception as exc:
-        record["status"] = "failed"
-        record["error"] = one_line(exc)
-        _finish(out, record, started)
+        error = one_line(exc)
         if os.environ.get("TOCD_DEBUG") == "1" or os.environ.get("HYDRA_FULL_ERROR") == "1":
+            _write(out, cfg, hydra_cfg, choices, episodes, versions, error, started)
             raise
-        return str(out)
-    _finish(out, record, started)
+    _write(out, cfg, hydra_cfg, choices, episodes, versions, error, started)
     return str(out)
 
 
-def _label(record: dict[str, Any]) -> str:
-    c = record["choices"]
-    return f"{c['agent']} · {c['codec']} · {c['channel']}"
-
-
-def _finish(out: Path, record: dict[str, Any], started: float) -> None:
-    record["summary"] = summarise(record["episodes"])
+def _write(out, cfg, hydra_cfg, choices, episodes, versions, error, started) -> None:
+    record = make_record(
+        kind="drive", status="failed" if error else "ok", error=error,
+        config=OmegaConf.to_container(cfg, resolve=True), choices=choices,
+        overrides=list(hydra_cfg.overrides.task), seeds={"eval.seed": int(cfg.eval.seed)},
+        episodes=episodes, versions=versions,
+    )
     record["wall_time_s"] = time.perf_counter() - started
     write_record(out, record)
 
@@ -130,7 +118,7 @@ def _run_plan(
     loop: ClosedLoop,
     plan: list[dict[str, Any]],
     seed: int,
-    record: dict[str, Any],
+    episodes: list[dict[str, Any]],
     show: bool,
     label: str,
 ) -> None:
@@ -154,6 +142,6 @@ def _run_plan(
 
         for ep in plan:
             row = loop.run_episode(**ep, base_seed=seed, on_slots=on_slots)
-            record["episodes"].append(row)
-            mean = sum(e["driving_score"] for e in record["episodes"]) / len(record["episodes"])
+            episodes.append(row)
+            mean = sum(e["driving_score"] for e in episodes) / len(episodes)
             progress.update(task, advance=1, ds=f"{mean:5.1f}")

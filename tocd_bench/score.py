@@ -63,10 +63,8 @@ Time: the info passed with slot ``k`` describes the world at ``t = k * tau``.
 
 from __future__ import annotations
 
-import difflib
 import math
-from collections.abc import Mapping
-from dataclasses import asdict, dataclass, field, fields
+from dataclasses import asdict, dataclass, field
 from typing import Any
 
 import numpy as np
@@ -120,23 +118,6 @@ class ScoreConfig:
     collision_id_memory_s: float = 5.0  # [s] CollisionTest.MAX_ID_TIME
     collision_min_area_m: float = 3.0  # [m] CollisionTest.MIN_AREA_OF_COLLISION
     collision_max_area_m: float = 5.0  # [m] CollisionTest.MAX_AREA_OF_COLLISION
-
-    @classmethod
-    def from_cfg(cls, cfg: Mapping[str, Any] | None) -> ScoreConfig:
-        """Build from a mapping (e.g. the ``score`` node of the run config).
-
-        Raises ``ValueError`` naming an unknown key, with the closest valid one.
-        """
-        if cfg is None:
-            return cls()
-        names = [f.name for f in fields(cls)]
-        values = dict(cfg.items())
-        for key in values:
-            if key not in names:
-                close = difflib.get_close_matches(str(key), names, n=1)
-                hint = f"; did you mean {close[0]!r}?" if close else ""
-                raise ValueError(f"unknown key score.{key}{hint}")
-        return cls(**values)
 
     def penalty(self, kind: str) -> float:
         """The multiplier of one event of ``kind`` (one of :data:`PENALISED_KINDS`)."""

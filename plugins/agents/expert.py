@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import bisect
 import math
+import operator
 from dataclasses import dataclass
 
 import numpy as np
@@ -30,8 +31,7 @@ import numpy as np
 from tocd_bench.base import Action, Agent, EdgeObservation, PluginConfig, Route
 from tocd_bench.registry import register_agent
 
-_KIND_VEHICLE, _KIND_PARKED, _KIND_PEDESTRIAN = 0, 1, 2
-_KIND_CODES = {"vehicle": _KIND_VEHICLE, "parked": _KIND_PARKED, "pedestrian": _KIND_PEDESTRIAN}
+_ACTOR_FIELDS = operator.attrgetter("position", "velocity", "heading", "length", "width", "kind")
 _ROUTE_PAD = 80.0  # [m] straight extension past the goal, so that previews never run out
 _EPS = 1e-6
 
@@ -44,8 +44,10 @@ class ExpertConfig(PluginConfig):
     lookahead_min: float = 3.0  # [m] look-ahead distance at standstill
     lookahead_gain: float = 0.6  # [s] extra look-ahead per m/s of speed
     lookahead_max: float = 10.0  # [m]
-    wheelbase: float = 2.7  # [m] used when the world does not report its own
-    max_steer_angle: float = 0.6  # [rad] wheel angle at |steer| = 1, if the world does not say
+    # vehicle geometry (defaults: pymunk_town's ego, ``VehicleParams``)
+    wheelbase: float = 2.8  # [m] front to rear axle
+    rear_axle: float = 1.5  # [m] from the vehicle centre back to the rear axle
+    max_steer_angle: float = 0.6109  # [rad] front wheel angle at |steer| = 1 (35 deg)
     # speed profile
     speed_factor: float = 1.0  # [-] cruise speed as a fraction of the speed limit
     lateral_accel: float = 2.0  # [m/s^2] comfortable lateral acceleration in turns
@@ -118,6 +120,7 @@ class _RouteCache:
         seg = np.diff(pts, axis=0)
         keep = np.concatenate([[True], np.linalg.norm(seg, axis=1) > _EPS])
         pts = pts[keep]
+        self._index = (np.cumsum(keep) - 1).tolist()  # route point -> point kept here
         seg = np.diff(pts, axis=0)
         last = seg[-1] / np.linalg.norm(seg[-1])
         pts = np.concatenate([pts, pts[-1] + last * np.arange(1.0, _ROUTE_PAD + 1.0)[:, None]])
@@ -127,6 +130,7 @@ class _RouteCache:
         self.s = np.concatenate([[0.0], np.cumsum(ds)])  # [N]
         tan = seg / ds[:, None]
         self.tangent = np.concatenate([tan, tan[-1:]])  # [N, 2] forward unit tangent
+        self.normal = self.tangent[:, ::-1] * np.array([-1.0, 1.0])  # [N, 2] left unit normal
         heading = np.unwrap(np.arctan2(tan[:, 1], tan[:, 0]))
         # turning per point, averaged over `window` metres, is the curvature [1/m]
         dtheta = np.concatenate([[0.0], np.diff(heading), [0.0]])
@@ -138,6 +142,10 @@ class _RouteCache:
         self.px, self.py = pts[:, 0].tolist(), pts[:, 1].tolist()
         self.tx, self.ty = self.tangent[:, 0].tolist(), self.tangent[:, 1].tolist()
 
+    def index_of(self, route_index: int) -> int:
+        """The point kept here for point ``route_index`` of the world's route."""
+        return self._index[min(max(route_index, 0), len(self._index) - 1)]
+
     def point_at(self, s: float) -> tuple[float, float]:
         """Route point at arc length ``s`` [m] (linear interpolation)."""
         i = min(max(bisect.bisect_right(self.s_list, s) - 1, 0), len(self.s_list) - 2)
@@ -146,13 +154,12 @@ class _RouteCache:
         return (self.px[i] + w * (self.px[i + 1] - self.px[i]),
                 self.py[i] + w * (self.py[i + 1] - self.py[i]))
 
-    def locate(self, x: float, y: float, s_hint: float) -> tuple[float, int]:
-        """Arc length [m] of the projection of ``(x, y)`` on the route near ``s_hint``, and
-        the index of the segment it falls on."""
+    def locate(self, x: float, y: float, hint: int) -> tuple[float, int]:
+        """Arc length [m] of the projection of ``(x, y)`` on the route near point ``hint``,
+        and the index of the segment it falls on."""
         s_list, px, py, tx, ty = self.s_list, self.px, self.py, self.tx, self.ty
-        h = bisect.bisect_right(s_list, s_hint) - 1
         best, best_s, best_i = math.inf, 0.0, 0
-        for i in range(max(h - 4, 0), min(h + 6, len(s_list) - 1)):
+        for i in range(max(hint - 2, 0), min(hint + 3, len(s_list) - 1)):
             dx, dy = x - px[i], y - py[i]
             along = min(max(dx * tx[i] + dy * ty[i], 0.0), s_list[i + 1] - s_list[i])
             ox, oy = dx - along * tx[i], dy - along * ty[i]
@@ -229,13 +236,11 @@ class ExpertAgent(Agent):
         ch, sh = math.cos(ego.heading), math.sin(ego.heading)
         speed = max(float(ego.velocity[0]) * ch + float(ego.velocity[1]) * sh, 0.0)
         half_len, half_wid = 0.5 * ego.length, 0.5 * ego.width
-        wheelbase = float(getattr(p, "wheelbase", cfg.wheelbase))
-        max_steer = float(getattr(p, "max_steer_angle", cfg.max_steer_angle))
 
-        s_ego, i0 = r.locate(ex, ey, float(p.route_s[p.route_index]))
+        s_ego, i0 = r.locate(ex, ey, r.index_of(int(p.route_index)))
         # route window: the ego's segment start to `horizon` ahead
         i1 = min(bisect.bisect_right(r.s_list, s_ego + cfg.horizon) + 1, len(r.s_list))
-        ws = r.s[i0:i1]
+        ws, wsl = r.s[i0:i1], r.s_list[i0:i1]
 
         # ---- speed profile: caps per window point, then ramps towards constraints
         cruise2 = (cfg.speed_factor * float(p.speed_limit)) ** 2
@@ -246,16 +251,17 @@ class ExpertAgent(Agent):
         self._light_constraints(p, s_ego, speed, half_len, cons)
         if p.actors:
             self._actor_constraints(p, s_ego, speed, half_len, half_wid, i0, i1, cons)
-        target, reason, v2prof = self._profile(s_ego, speed, ws, v2cap, why, cons)
+        target, reason, v2prof = self._profile(s_ego, speed, ws, wsl, v2cap, why, cons)
 
         # ---- lateral: pure pursuit from the rear axle
         lookahead = min(cfg.lookahead_min + cfg.lookahead_gain * speed, cfg.lookahead_max)
         gx, gy = r.point_at(s_ego + lookahead)
         dx, dy = gx - ex, gy - ey
-        fx = dx * ch + dy * sh + 0.5 * wheelbase  # forward of the rear axle
+        fx = dx * ch + dy * sh + cfg.rear_axle  # forward of the rear axle
         fy = dx * sh - dy * ch  # right
         curvature = 2.0 * fy / max(fx * fx + fy * fy, _EPS)  # > 0 turns right
-        steer = min(max(math.atan(wheelbase * curvature) / max_steer, -1.0), 1.0)
+        steer = math.atan(cfg.wheelbase * curvature) / cfg.max_steer_angle
+        steer = min(max(steer, -1.0), 1.0)
 
         # ---- longitudinal: PID on the speed error, full brake to hold a standstill
         err = target - speed
@@ -308,67 +314,68 @@ class ExpertAgent(Agent):
     def _actor_constraints(self, p, s_ego: float, speed: float, half_len: float,
                            half_wid: float, i0: int, i1: int,
                            cons: list[tuple[float, float, str]]) -> None:
-        """Constraints from actors in the path now, or predicted to enter it ahead."""
+        """Constraints from actors in the path now, or predicted to enter it ahead.
+
+        Every actor is extrapolated at constant velocity (parked cars have none) to
+        ``prediction_steps`` times in ``[0, prediction_time]``; each sample is projected
+        on the nearest window point, giving its arc length and lateral offset.
+        """
         cfg, r = self.cfg, self._route
-        actors = p.actors
-        pos = np.array([a.position for a in actors], dtype=np.float64)  # [M, 2]
-        vel = np.array([a.velocity for a in actors], dtype=np.float64)  # [M, 2]
-        geo = np.array([(a.heading, a.length, a.width) for a in actors], dtype=np.float64)
-        kind = np.array([_KIND_CODES.get(a.kind, _KIND_VEHICLE) for a in actors])
-        moving = kind != _KIND_PARKED
-        samples = pos[:, None, :] + (vel * moving[:, None])[:, None, :] * self._t[None, :, None]
-        # only actors with a sample near the window's bounding box can be in the path
+        pos_, vel_, hdg_, len_, wid_, kind_ = zip(*map(_ACTOR_FIELDS, p.actors), strict=True)
+        pos = np.array(pos_, dtype=np.float64)  # [M, 2]
+        vel = np.array(vel_, dtype=np.float64)  # [M, 2]
+        samples = pos[:, None, :] + vel[:, None, :] * self._t[None, :, None]  # [M, T, 2]
+        # only actors with a sample in the window's bounding box can be in the path
         wpts = r.points[i0:i1]
-        reach = half_wid + cfg.lateral_margin + 0.5 * float(geo[:, 1].max())
+        reach = half_wid + cfg.lateral_margin + 0.5 * max(max(len_), max(wid_))
         lo, hi = wpts.min(axis=0) - reach, wpts.max(axis=0) + reach
-        near = ((samples >= lo) & (samples <= hi)).all(axis=2).any(axis=1)
-        if not near.any():
+        near = np.flatnonzero(((samples >= lo) & (samples <= hi)).all(axis=2).any(axis=1))
+        if not len(near):
             return
-        idx = np.flatnonzero(near)
-        samples, vel, geo, kind, moving = samples[idx], vel[idx], geo[idx], kind[idx], moving[idx]
-        m, nt = samples.shape[:2]
-        flat = samples.reshape(-1, 2)  # [M*T, 2]
-        d2 = ((flat[:, None, :] - wpts[None, :, :]) ** 2).sum(axis=2)  # [M*T, W]
-        j = np.argmin(d2, axis=1)
+        m, nt = len(near), len(self._t)
+        geo = np.array((hdg_, len_, wid_), dtype=np.float64)[:, near]  # [3, m]
+        flat = samples[near].reshape(-1, 2)  # [m*T, 2]
+        diff = flat[:, None, :] - wpts[None, :, :]
+        j = np.einsum("ijk,ijk->ij", diff, diff).argmin(axis=1)  # nearest window point
         rel = flat - wpts[j]
-        tj = r.tangent[i0:i1][j]
-        along = rel[:, 0] * tj[:, 0] + rel[:, 1] * tj[:, 1]
-        lat = rel[:, 1] * tj[:, 0] - rel[:, 0] * tj[:, 1]
-        s_proj = (r.s[i0:i1][j] + along).reshape(m, nt)
-        # footprint half extents across and along the route, from the heading relative to it
-        dh = geo[:, 0:1] - np.arctan2(tj[:, 1], tj[:, 0]).reshape(m, nt)
-        cs, sn = np.abs(np.cos(dh)), np.abs(np.sin(dh))
-        across = 0.5 * (geo[:, 1:2] * sn + geo[:, 2:3] * cs)
-        lengthwise = 0.5 * (geo[:, 1:2] * cs + geo[:, 2:3] * sn)
-        inside = (np.abs(lat).reshape(m, nt) < half_wid + across + cfg.lateral_margin) & (
-            np.abs(along).reshape(m, nt) < 2.0  # beyond the window's ends otherwise
-        )
-        ahead = s_proj > s_ego
-        # in the path now: follow a vehicle at its speed along the route, stop for the rest
-        for i in np.flatnonzero(inside[:, 0] & ahead[:, 0]).tolist():
-            rear = float(s_proj[i, 0] - lengthwise[i, 0]) - half_len
-            if kind[i] == _KIND_PEDESTRIAN:
-                cons.append((rear - cfg.pedestrian_margin, 0.0, "pedestrian"))
+        tj, nj = r.tangent[i0:i1][j], r.normal[i0:i1][j]
+        along = np.einsum("ij,ij->i", rel, tj).reshape(m, nt)
+        lat = np.einsum("ij,ij->i", rel, nj).reshape(m, nt)
+        s_proj = r.s[i0:i1][j].reshape(m, nt) + along
+        # footprint half extents across and along the route (actor heading vs. tangent)
+        hv = np.stack([np.cos(geo[0]), np.sin(geo[0])], axis=1)[:, None, :]  # [m, 1, 2]
+        cs = np.abs((hv * tj.reshape(m, nt, 2)).sum(axis=2))
+        sn = np.abs((hv * nj.reshape(m, nt, 2)).sum(axis=2))
+        ln, wd = geo[1][:, None], geo[2][:, None]
+        across = 0.5 * (ln * sn + wd * cs)
+        lengthwise = 0.5 * (ln * cs + wd * sn)
+        # |along| bound: a sample beyond the window's ends projects onto an end point
+        inside = (np.abs(lat) < half_wid + across + cfg.lateral_margin) & (np.abs(along) < 2.0)
+        inside &= s_proj > s_ego
+        now = inside[:, 0]
+        rear = s_proj - lengthwise - half_len  # [m, T] where the ego's centre may go at most
+        for i in np.flatnonzero(now).tolist():
+            kind = kind_[near[i]]
+            if kind == "pedestrian":
+                cons.append((float(rear[i, 0]) - cfg.pedestrian_margin, 0.0, "pedestrian"))
                 continue
-            t0 = tj[i * nt]
-            v_along = max(float(vel[i, 0] * t0[0] + vel[i, 1] * t0[1]), 0.0) * moving[i]
-            why = "vehicle" if kind[i] == _KIND_VEHICLE else "static"
-            gap = rear - s_ego - cfg.min_gap - cfg.time_gap * speed
+            # follow a vehicle at its speed along the route; parked cars stand still
+            v_along = max(float(vel[near[i]] @ tj[i * nt]), 0.0) if kind == "vehicle" else 0.0
+            why = "static" if kind == "parked" else "vehicle"
+            gap = float(rear[i, 0]) - s_ego - cfg.min_gap - cfg.time_gap * speed
             if gap >= 0.0:
                 cons.append((s_ego + gap, v_along, why))
             else:  # closer than wished: drop below its speed to open the gap again
                 cons.append((s_ego, max(v_along + cfg.gap_gain * gap, 0.0), why))
-        # not in the path now but predicted to enter it ahead: stop short of the entry
-        entering = ~inside[:, 0] & moving & (inside & ahead).any(axis=1)
-        for i in np.flatnonzero(entering).tolist():
-            k = int(np.argmax(inside[i] & ahead[i]))
-            ped = kind[i] == _KIND_PEDESTRIAN
+        # not in the path now, predicted to enter it ahead: stop short of the entry
+        for i in np.flatnonzero(~now & inside.any(axis=1)).tolist():
+            k = int(np.argmax(inside[i]))
+            ped = kind_[near[i]] == "pedestrian"
             margin = cfg.pedestrian_margin if ped else cfg.min_gap
-            cons.append((float(s_proj[i, k] - lengthwise[i, k]) - half_len - margin, 0.0,
-                         "pedestrian" if ped else "vehicle"))
+            cons.append((float(rear[i, k]) - margin, 0.0, "pedestrian" if ped else "vehicle"))
 
-    def _profile(self, s_ego: float, speed: float, ws: np.ndarray, v2cap: np.ndarray,
-                 why: np.ndarray, cons: list[tuple[float, float, str]]
+    def _profile(self, s_ego: float, speed: float, ws: np.ndarray, wsl: list[float],
+                 v2cap: np.ndarray, why: np.ndarray, cons: list[tuple[float, float, str]]
                  ) -> tuple[float, str, np.ndarray]:
         """Target speed [m/s], its reason and the squared-speed profile ``[W]`` on ``ws``.
 
@@ -384,21 +391,21 @@ class ExpertAgent(Agent):
             for sc, vc, label in cons:
                 labels.append(label)
                 code, vc2 = len(labels) - 1, vc * vc
-                jb = bisect.bisect_right(ws, sc) - 1  # last window point before s_c
+                jb = bisect.bisect_right(wsl, sc) - 1  # last window point before s_c
                 lower = v2cap[jb + 1:] > vc2
                 v2cap[jb + 1:][lower] = vc2
                 why[jb + 1:][lower] = code
                 if jb >= 0:
-                    at = vc2 + a2 * (sc - ws[jb])
+                    at = vc2 + a2 * (sc - wsl[jb])
                     if at < v2cap[jb]:
                         v2cap[jb], why[jb] = at, code
         ramp = v2cap + a2 * ws
         v2prof = np.maximum(np.minimum.accumulate(ramp[::-1])[::-1] - a2 * ws, 0.0)
         # read `speed_preview` seconds ahead, which covers the lag of the speed loop
         s_read = s_ego + cfg.speed_preview * speed
-        k = min(max(bisect.bisect_right(ws, s_read) - 1, 0), len(ws) - 2)
-        w = min(max((s_read - ws[k]) / (ws[k + 1] - ws[k]), 0.0), 1.0)
-        target = math.sqrt((1.0 - w) * v2prof[k] + w * v2prof[k + 1])
+        k = min(max(bisect.bisect_right(wsl, s_read) - 1, 0), len(wsl) - 2)
+        w = min(max((s_read - wsl[k]) / (wsl[k + 1] - wsl[k]), 0.0), 1.0)
+        target = math.sqrt((1.0 - w) * float(v2prof[k]) + w * float(v2prof[k + 1]))
         if target < cfg.stop_speed:
             target = 0.0
         reason = labels[int(why[k + int(np.argmin(ramp[k:]))])]

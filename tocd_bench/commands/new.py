@@ -156,8 +156,10 @@ def register(app: typer.Typer) -> None:
         name: Annotated[str, typer.Argument(help="Plugin name, a lower-case identifier.")],
         directory: Annotated[
             Path | None,
-            typer.Option("--dir", help="Target folder (default: ./tocd_plugins/<kind>s, scanned automatically).",
-                         show_default=False),
+            typer.Option(
+                "--dir", show_default=False,
+                help="Target folder (default: ./tocd_plugins/<kind>s, scanned automatically).",
+            ),
         ] = None,
         force: Annotated[bool, typer.Option("--force", help="Overwrite existing files.")] = False,
     ) -> None:

@@ -40,13 +40,13 @@ def register(app: typer.Typer) -> None:
 
         folders = hydra_app.launch(drive_job, overrides, multirun=multirun)
         from tocd_bench.results import read_records
-        from tocd_bench.tables import render_table
+        from tocd_bench.tables import print_table
 
         records = read_records([Path(f) for f in folders])
         failed = [r for r in records if r.get("status") != "ok"]
         if not multirun and failed:
             raise RunFailed(f"{failed[0].get('error')} (record in {folders[0]})")
-        typer.echo(render_table(records, fmt=fmt))
+        print_table(records, fmt=fmt)
         for r in failed:
             typer.echo(f"failed job: {r.get('error')}", err=True)
         if failed:

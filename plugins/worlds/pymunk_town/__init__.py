@@ -71,7 +71,7 @@ class CameraConfig:
     mount_height: float = 1.8  # [m] above the road
     mount_forward: float = 0.5  # [m] ahead of the ego centre
     pitch: float = 8.0  # [deg] downward tilt
-    max_distance: float = 80.0  # [m] ground drawn up to here, haze beyond
+    max_distance: float = 80.0  # [m] actors and lights drawn up to here
     map_ppm: float = 10.0  # [px/m] resolution of the pre-rendered town map
     topdown_range: float = 40.0  # [m] width of the top-down view
 
@@ -179,7 +179,7 @@ class PymunkTown(World):
             self._cameras[key] = camera
         self.camera = camera
         cone = camera.headlight_cone() if self.weather.headlights else None
-        self.effects = WeatherEffects(self.weather, cc.height, cc.width, camera.horizon(), cone,
+        self.effects = WeatherEffects(self.weather, cc.height, cc.width, *camera.horizon(), cone,
                                       camera_rng)
         nv, npd, npk = len(tr.v_s), len(tr.p_s), len(tr.parked_xy)
         self.n_actors = (nv, npd, npk)

@@ -59,11 +59,10 @@ def town_map(name: str, ppm: float) -> MapImage:
     x0, y0, x1, y1 = town.bounds
     w, h = int(math.ceil((x1 - x0) * ppm)), int(math.ceil((y1 - y0) * ppm))
     rng = np.random.default_rng(town.spec.seed)
-    img = np.empty((h, w, 3), np.uint8)
-    img[:] = GRASS
-    # grass texture gives the forward view a sense of motion; blurred so it does not alias
-    tex = cv2.GaussianBlur(rng.normal(0, 9, (h, w)).astype(np.float32), (0, 0), 1.5 * ppm / 10)
-    img = np.clip(img + tex[:, :, None] * np.array([0.8, 1.0, 0.6]), 0, 255).astype(np.uint8)
+    # grass texture (0.5 m cells, interpolated) gives the forward view a sense of motion
+    small = rng.normal(0.0, 9.0, (int(h / ppm * 2) + 1, int(w / ppm * 2) + 1, 1))
+    small = np.clip(np.array(GRASS) + small * np.array([0.8, 1.0, 0.6]), 0, 255).astype(np.uint8)
+    img = cv2.resize(small, (w, h), interpolation=cv2.INTER_LINEAR)
     m = MapImage(img, x0, y1, ppm)
     lt = cv2.LINE_AA
 
@@ -128,7 +127,7 @@ class Camera:
     pitch : float
         Downward tilt [deg].
     max_distance : float
-        Ground drawn up to this distance [m]; beyond it, haze.
+        Actors and lights are drawn up to this distance [m].
     ppm : float
         Map resolution [px/m].
     topdown_range : float
@@ -150,10 +149,11 @@ class Camera:
         self.maxd = max_distance
         self.td_ppm = width / topdown_range
         st, ct = math.sin(self.th), math.cos(self.th)
-        b = (mount_height * ct - max_distance * st) / (max_distance * ct + mount_height * st)
-        self.v0 = int(np.clip(math.ceil(self.cy + self.f * b), 0, height - 1))
+        # the ground starts one row below the horizon (rows that far map off the town: grass)
+        self.vh = int(np.clip(math.floor(self.cy - self.f * st / ct) + 1, 1, height - 1))
+        self.v0 = self.vh
         if mode == "topdown":
-            self.v0 = 0
+            self.v0 = self.vh = 0
         f, h, v0, cy = self.f, self.mh, self.v0, self.cy
         # image (u, v - v0) -> homogeneous ground point (forward, right, w) in the camera frame
         self.G = np.array([
@@ -166,9 +166,9 @@ class Camera:
                            [0.0, 0.0, 1.0]])
         self.border = tuple(int(c) for c in GRASS)
 
-    def horizon(self) -> int:
-        """First ground row [px]."""
-        return self.v0
+    def horizon(self) -> tuple[int, int]:
+        """The first row below the horizon and the first row of drawn ground [px]."""
+        return self.vh, self.v0
 
     def headlight_cone(self) -> np.ndarray:
         """``[H, W]`` float32 headlight intensity on the ground in [0, 1]."""
@@ -209,7 +209,7 @@ class Camera:
                             flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
                             borderMode=cv2.BORDER_CONSTANT, borderValue=self.border)
         heads = self._actors(img, camx, camy, c, s, scene)
-        img = effects.apply(img, effects.k)
+        img = effects.apply(img)
         for centre, r, col in heads:
             cv2.circle(img, centre, r, col, -1, cv2.LINE_AA, SHIFT)
         return effects.finish(img, effects.k)
@@ -313,7 +313,7 @@ class Camera:
         ego_pts = to_img(x + CAR_LENGTH * lx * c - CAR_WIDTH * ly * s,
                          y + CAR_LENGTH * lx * s + CAR_WIDTH * ly * c)
         cv2.fillConvexPoly(img, ego_pts, (255, 255, 255), cv2.LINE_AA, SHIFT)
-        img = effects.apply(img, effects.k)
+        img = effects.apply(img)
         mid = scene.light_pole
         lp = to_img(mid[:, 0], mid[:, 1])
         for i in range(len(mid)):
@@ -351,3 +351,21 @@ def actor_sizes(n_vehicles: int, n_peds: int, n_parked: int) -> tuple[np.ndarray
     height = np.concatenate([np.full(n_vehicles, 1.5), np.full(n_peds, 1.75),
                              np.full(n_parked, 1.5)])
     return length, width, height
+
+
+def route_map(name: str, points: np.ndarray, ppm: float = 4.0) -> np.ndarray:
+    """The map of town ``name`` with a route ``[N, 2]`` [m] drawn on it, ``[rows, cols, 3]`` RGB.
+
+    Lights are dots at their poles; the route runs from a green dot to a red one.
+    """
+    m = town_map(name, ppm)
+    img = m.image.copy()
+    px = _fp(m.to_px(points))
+    cv2.polylines(img, [px], False, (30, 120, 255), max(int(0.8 * ppm), 1), cv2.LINE_AA, SHIFT)
+    for pole in get_town(name).light_pole:
+        cv2.circle(img, tuple(_fp(m.to_px(pole))), int(0.8 * ppm) << SHIFT, (255, 60, 60), -1,
+                   cv2.LINE_AA, SHIFT)
+    for pt, col in ((points[0], (0, 200, 0)), (points[-1], (220, 0, 0))):
+        cv2.circle(img, tuple(_fp(m.to_px(pt))), int(3 * ppm) << SHIFT, col, -1, cv2.LINE_AA,
+                   SHIFT)
+    return img

@@ -252,14 +252,15 @@ class Town:
         self.degree = deg
         # raw centre lines, some curved (quadratic Bezier through an offset control point)
         raw = []
-        for a, b in self.edges:
+        curved = set(rng.permutation(len(self.edges))[: int(round(sp.curve * len(self.edges)))])
+        for e, (a, b) in enumerate(self.edges):
             pa, pb = nodes[a], nodes[b]
             d = pb - pa
             length = float(np.linalg.norm(d))
             ctrl = (pa + pb) / 2
-            if rng.random() < sp.curve:
+            if e in curved:
                 normal = np.array([-d[1], d[0]]) / length
-                ctrl = ctrl + normal * rng.choice([-1, 1]) * rng.uniform(0.12, 0.22) * length
+                ctrl = ctrl + normal * rng.choice([-1, 1]) * rng.uniform(0.18, 0.3) * length
             t = np.linspace(0.0, 1.0, 80)[:, None]
             raw.append(resample((1 - t) ** 2 * pa + 2 * (1 - t) * t * ctrl + t**2 * pb))
         # junction radius: adjacent roads (by angle) must not overlap before the junction

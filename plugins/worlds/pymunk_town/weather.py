@@ -27,8 +27,10 @@ class WeatherSpec:
         RGB sky gradient.
     gain : tuple[float, float, float]
         Per-channel tint of the scene.
-    gamma : float
-        Tone curve exponent (> 1 darkens mid-tones).
+    desaturate : float
+        Blend of each pixel towards its grey level in [0, 1] (overcast, rain).
+    lift : float
+        Grey level added after the tint (haze) [0..255].
     ambient : float
         Scene brightness away from the headlights, 1 = daylight.
     headlights : bool
@@ -45,7 +47,8 @@ class WeatherSpec:
     sky_top: tuple[int, int, int]
     sky_horizon: tuple[int, int, int]
     gain: tuple[float, float, float]
-    gamma: float
+    desaturate: float
+    lift: float
     ambient: float
     headlights: bool
     rain: float
@@ -56,14 +59,14 @@ class WeatherSpec:
 WEATHERS: dict[str, WeatherSpec] = {
     w.name: w
     for w in (
-        WeatherSpec("ClearNoon", (60, 120, 215), (175, 205, 235), (1.0, 1.0, 1.0), 1.0, 1.0,
-                    False, 0.0, 2.0, 1.0),
-        WeatherSpec("CloudySunset", (85, 80, 115), (245, 160, 95), (1.08, 0.86, 0.70), 1.1, 0.85,
-                    False, 0.0, 3.0, 1.0),
-        WeatherSpec("SoftRainDawn", (110, 115, 135), (205, 180, 170), (0.88, 0.88, 0.98), 1.2,
-                    0.75, False, 0.35, 4.0, 0.8),
-        WeatherSpec("HardRainNight", (8, 10, 22), (28, 30, 45), (0.85, 0.9, 1.05), 1.3, 0.15,
-                    True, 0.9, 7.0, 0.65),
+        WeatherSpec("ClearNoon", (60, 120, 215), (175, 205, 235), (1.0, 1.0, 1.0), 0.0, 0.0,
+                    1.0, False, 0.0, 2.0, 1.0),
+        WeatherSpec("CloudySunset", (85, 80, 115), (245, 160, 95), (1.10, 0.85, 0.68), 0.3, 0.0,
+                    0.85, False, 0.0, 3.0, 1.0),
+        WeatherSpec("SoftRainDawn", (110, 115, 135), (205, 180, 170), (0.92, 0.90, 1.0), 0.45,
+                    18.0, 0.7, False, 0.35, 4.0, 0.8),
+        WeatherSpec("HardRainNight", (8, 10, 22), (28, 30, 45), (0.85, 0.9, 1.05), 0.5, 0.0,
+                    0.15, True, 0.9, 7.0, 0.65),
     )
 }
 
@@ -80,28 +83,37 @@ class WeatherEffects:
     height, width : int
         Frame size [px].
     horizon : int
-        Row of the first ground pixel.
+        First row below the horizon (0 for a top-down view: no sky); the weather
+        tints and darkens from there down.
+    sky_rows : int
+        Rows filled by :attr:`sky` (the ground is drawn below them, haze between the
+        horizon and them).
     cone : numpy.ndarray | None
         ``[height, width]`` float32 headlight intensity in [0, 1] (night only).
     rng : numpy.random.Generator
         Episode generator for the banks.
     """
 
-    def __init__(self, spec: WeatherSpec, height: int, width: int, horizon: int,
+    def __init__(self, spec: WeatherSpec, height: int, width: int, horizon: int, sky_rows: int,
                  cone: np.ndarray | None, rng: np.random.Generator) -> None:
         self.spec = spec
-        x = np.arange(256, dtype=np.float64) / 255.0
         day = 1.0 if spec.headlights else spec.ambient
-        lut = np.stack([np.clip(255.0 * x**spec.gamma * g * day, 0, 255) for g in spec.gain], -1)
-        self.lut = lut.astype(np.uint8).reshape(256, 1, 3)
-        t = np.linspace(0.0, 1.0, max(horizon, 1))[:, None]
+        grey = np.full((3, 3), 1.0 / 3.0)
+        mix = (1 - spec.desaturate) * np.eye(3) + spec.desaturate * grey
+        tint = np.zeros((3, 4))
+        tint[:, :3] = day * np.diag(spec.gain) @ mix
+        tint[:, 3] = spec.lift
+        identity = np.allclose(tint[:, :3], np.eye(3)) and spec.lift == 0
+        self.tint = None if identity else tint
+        t = np.clip(np.arange(max(sky_rows, 1)) / max(horizon, 1), 0.0, 1.0)[:, None]
         sky = (1 - t) * np.array(spec.sky_top) + t * np.array(spec.sky_horizon)
         self.sky = np.ascontiguousarray(
-            np.broadcast_to(sky[:, None, :], (max(horizon, 1), width, 3)).astype(np.uint8))
+            np.broadcast_to(sky[:, None, :], (max(sky_rows, 1), width, 3)).astype(np.uint8))
+        self.horizon = horizon
         self.mask = None
         if spec.headlights:
             light = spec.ambient + (1.0 - spec.ambient) * (cone if cone is not None else 0.0)
-            light = np.clip(light, 0.0, 1.0)
+            light = np.clip(light[horizon:], 0.0, 1.0)
             self.mask = np.repeat((255 * light)[:, :, None], 3, 2).astype(np.uint8)
         self.rain = []
         n_streaks = int(spec.rain * height * width / 180)
@@ -121,11 +133,16 @@ class WeatherEffects:
             self.noise.append((np.clip(n, 0, 255).astype(np.uint8),
                                np.clip(-n, 0, 255).astype(np.uint8)))
 
-    def apply(self, img: np.ndarray, k: int) -> np.ndarray:
-        """Tint and darken ``img`` ``[H, W, 3]`` uint8 (the emissive lights come after)."""
-        img = cv2.LUT(img, self.lut)
+    def apply(self, img: np.ndarray) -> np.ndarray:
+        """Tint and darken, in place, the ground rows of ``img`` ``[H, W, 3]`` uint8.
+
+        The sky is drawn in the weather's colours already; emissive lights come after.
+        """
+        ground = img[self.horizon:]
+        if self.tint is not None:
+            cv2.transform(ground, self.tint, dst=ground)
         if self.mask is not None:
-            img = cv2.multiply(img, self.mask, scale=1.0 / 255.0)
+            cv2.multiply(ground, self.mask, dst=ground, scale=1.0 / 255.0)
         return img
 
     def finish(self, img: np.ndarray, k: int) -> np.ndarray:
