@@ -70,14 +70,20 @@ def _ignored(key: str) -> bool:
 
 
 def varying_keys(records: Sequence[dict[str, Any]]) -> list[str]:
-    """Config keys whose value differs between records (or that some records lack)."""
+    """Config keys whose value differs between records.
+
+    A plugin's own key (``codec.quality``) counts as varying only between the
+    records that have it: where it is missing, the plugin choice already differs.
+    """
     flats = [config_values(r) for r in records]
     keys: list[str] = []
     for flat in flats:
         keys.extend(k for k in flat if k not in keys)
     varying = []
     for key in keys:
-        seen = {json.dumps(f.get(key, _MISSING), sort_keys=True) for f in flats}
+        group = key.split(".", 1)[0]
+        having = [f for f in flats if key in f] if "." in key and group in flats[0] else flats
+        seen = {json.dumps(f.get(key, _MISSING), sort_keys=True) for f in having}
         if len(seen) > 1:
             varying.append(key)
     return varying
@@ -86,10 +92,15 @@ def varying_keys(records: Sequence[dict[str, Any]]) -> list[str]:
 def group_records(
     records: Sequence[dict[str, Any]], by: Sequence[str] | None = None
 ) -> tuple[list[str], list[Group]]:
-    """Group records by ``by`` (default: the varying keys); returns the keys and groups."""
+    """Group records by ``by`` (default: the varying keys); returns the keys and groups.
+
+    When nothing varies the plugin choices are shown, so a lone row still says what it is.
+    """
     flats = [config_values(r) for r in records]
     if by is None:
-        keys = varying_keys(records)
+        keys = varying_keys(records) or [
+            k for k in ("agent", "codec", "channel") if flats and k in flats[0]
+        ]
     else:
         known = {k for f in flats for k in f}
         for key in by:
@@ -290,6 +301,8 @@ def print_table(
     from rich.console import Console
 
     console = Console(file=file)
+    if not console.is_terminal:  # a pipe or a log: no 80-column squeeze
+        console.width = 200
     for kind, recs in _by_kind(records).items():
         keys, rows = build_rows(recs, by, sort)
         console.print(_rich_table(_columns(_spec(kind), keys, rows), kind, recs))

@@ -138,9 +138,19 @@ class _RouteCache:
         k = max(int(round(window / spacing)), 1)
         kappa = np.abs(np.convolve(dtheta, np.ones(k) / (k * spacing), mode="same"))
         self.v2_curve = lateral_accel / np.maximum(kappa, _EPS)  # [N] (m/s)^2
+        self._cruise2 = -1.0
         self.s_list = self.s.tolist()
         self.px, self.py = pts[:, 0].tolist(), pts[:, 1].tolist()
         self.tx, self.ty = self.tangent[:, 0].tolist(), self.tangent[:, 1].tolist()
+
+    def caps(self, cruise2: float) -> tuple[np.ndarray, np.ndarray]:
+        """``[N]`` squared-speed cap min(cruise^2, curve limit) and which of the two binds
+        (0 cruise, 1 curve), kept while the cruise speed stays the same."""
+        if cruise2 != self._cruise2:
+            self._cruise2 = cruise2
+            self.v2cap = np.minimum(self.v2_curve, cruise2)
+            self.cap_why = (self.v2_curve < cruise2).astype(np.int8)
+        return self.v2cap, self.cap_why
 
     def index_of(self, route_index: int) -> int:
         """The point kept here for point ``route_index`` of the world's route."""
@@ -244,9 +254,8 @@ class ExpertAgent(Agent):
 
         # ---- speed profile: caps per window point, then ramps towards constraints
         cruise2 = (cfg.speed_factor * float(p.speed_limit)) ** 2
-        curve = r.v2_curve[i0:i1]
-        v2cap = np.minimum(curve, cruise2)
-        why = (curve < cruise2).astype(np.int8)  # index into `labels`: 0 limit, 1 curve
+        v2cap, why = r.caps(cruise2)
+        v2cap, why = v2cap[i0:i1], why[i0:i1]  # views: `_profile` copies before writing
         cons: list[tuple[float, float, str]] = []  # (s_c [m], v_c [m/s], reason)
         self._light_constraints(p, s_ego, speed, half_len, cons)
         if p.actors:
@@ -325,11 +334,14 @@ class ExpertAgent(Agent):
         pos = np.array(pos_, dtype=np.float64)  # [M, 2]
         vel = np.array(vel_, dtype=np.float64)  # [M, 2]
         samples = pos[:, None, :] + vel[:, None, :] * self._t[None, :, None]  # [M, T, 2]
-        # only actors with a sample in the window's bounding box can be in the path
+        # only actors with a sample within reach of the window can be in the path; the
+        # window lies within half its arc length of its chord's midpoint
         wpts = r.points[i0:i1]
-        reach = half_wid + cfg.lateral_margin + 0.5 * max(max(len_), max(wid_))
-        lo, hi = wpts.min(axis=0) - reach, wpts.max(axis=0) + reach
-        near = np.flatnonzero(((samples >= lo) & (samples <= hi)).all(axis=2).any(axis=1))
+        centre = 0.5 * (wpts[0] + wpts[-1])
+        radius = (0.5 * (r.s_list[i1 - 1] - r.s_list[i0]) + half_wid + cfg.lateral_margin
+                  + max(max(len_), max(wid_)))
+        d = samples - centre
+        near = np.flatnonzero((np.einsum("ijk,ijk->ij", d, d) < radius * radius).any(axis=1))
         if not len(near):
             return
         m, nt = len(near), len(self._t)

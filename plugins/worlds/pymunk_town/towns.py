@@ -151,6 +151,10 @@ class PathSet:
         self.seg_len = np.maximum(np.linalg.norm(d, axis=1), 1e-9)
         self.seg_dir = d / self.seg_len[:, None]
         self.seg_heading = np.arctan2(d[:, 1], d[:, 0])
+        # complex copies for the per-slot hot path (one complex op replaces two real ones)
+        self.cxy = self.xy[:, 0] + 1j * self.xy[:, 1]
+        self.cdir = self.seg_dir[:, 0] + 1j * self.seg_dir[:, 1]
+        self.s_max = self.length - 1e-6  # keeps a lookup on the path's own last segment
 
     def poly(self, p: int) -> np.ndarray:
         """The ``[n, 2]`` points of path ``p``."""
@@ -167,6 +171,12 @@ class PathSet:
         i = np.clip(i, self.start[p], self.end[p] - 2)
         t = (g - self.gs[i]) / self.seg_len[i]
         return self.xy[i] + t[:, None] * (self.xy[i + 1] - self.xy[i]), self.seg_heading[i]
+
+    def csample(self, p: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Like :meth:`sample` for ``s >= 0``, as complex ``x + iy`` points and unit directions."""
+        g = self.offset[p] + np.minimum(s, self.s_max[p])
+        i = np.searchsorted(self.gs, g, side="right") - 1
+        return self.cxy[i] + (g - self.gs[i]) * self.cdir[i], self.cdir[i]
 
 
 # --------------------------------------------------------------------------- town
