@@ -84,6 +84,26 @@ def test_straight_road_lateral_tracking_converges():
     assert car.speed > 7.0  # reaches the speed limit (8 m/s) on a clear road
 
 
+def test_tracks_a_tight_curve_without_cutting_or_drifting_out():
+    # 270 degrees of a 10 m radius circle, counter-clockwise, after 20 m straight
+    theta = np.linspace(0.0, 1.5 * math.pi, 48)
+    arc = np.stack([20.0 + 10.0 * np.sin(theta), 10.0 - 10.0 * np.cos(theta)], axis=1)
+    pts = np.concatenate([np.stack([np.arange(0.0, 20.0), np.zeros(20)], axis=1), arc])
+    route = Route(points=pts, commands=np.full(len(pts), 1, dtype=np.int8))
+    car = Car(0.0, 0.0, 0.0, 8.0)
+    agent = expert()
+    agent.reset(route)
+    radial = []
+    for t in range(400):
+        car.step(agent.act(observe(privileged(route, car, t))))
+        d = car.pos - np.array([20.0, 10.0])
+        if car.pos[0] > 20.0 or car.pos[1] > 10.0:
+            radial.append(np.hypot(*d) - 10.0)
+    assert len(radial) > 50
+    assert max(np.abs(radial)) < 0.35  # close to the lane centre all round
+    assert car.speed < math.sqrt(2.0 * 10.0) + 0.5  # slowed for the curve (a_lat ~ 2 m/s^2)
+
+
 def test_stops_before_red_light_stop_line():
     route = straight_route()
     car = Car(0.0, 0.0, 0.0, 8.0)

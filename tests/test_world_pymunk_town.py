@@ -179,6 +179,7 @@ def test_red_light_event_at_a_red_stop_line():
     same_node = w.town.light_node == w.town.light_node[lid]
     tr.light_offset[same_node] = (w.town.light_phase[lid] * tr.period + cfg.light_green
                                   + cfg.light_yellow + 0.1)
+    tr.invalidate_lights()
     events = []
     for _ in range(600):
         obs, _, _, _, info = w.step(follow(obs, 8.0))
@@ -268,3 +269,29 @@ def test_registered():
     registry.discover()
     info = registry.get("world", "pymunk_town")
     assert info.cls is PymunkTown and info.config is PymunkTownConfig
+
+
+def test_collision_with_pedestrian():
+    w = make(n_vehicles=0, n_pedestrians=3, n_parked=0, ped_cross_rate=0.0)
+    w.reset(0, {"town": "test_town06", "route": 0, "weather": "ClearNoon"})
+    tr = w.traffic
+    _aim_at(w, tr.p_xy[0], float(tr.p_heading[0]), 8.0)
+    kinds = []
+    for _ in range(60):
+        _, _, _, _, info = w.step(Action(0.0, 1.0, 0.0))
+        kinds += [e.kind for e in info["step"].events]
+    assert kinds.count("collision_pedestrian") == 1
+
+
+def test_opposite_lane_is_outside_route_lanes():
+    w = make(**EMPTY)
+    obs, _ = w.reset(0, {"town": "test_town05", "route": 0, "weather": "ClearNoon"})
+    p = obs.privileged
+    i = 5  # a point on the first lane, away from junctions
+    d = p.route.points[i + 1] - p.route.points[i]
+    left = np.array([-d[1], d[0]]) / np.linalg.norm(d)
+    for offset, inside in ((0.0, True), (1.0, True), (3.5, False), (-3.0, False)):
+        _aim_at(w, p.route.points[i] + left * offset, math.atan2(d[1], d[0]), 0.0)
+        w.route_index = 0
+        _, _, _, _, info = w.step(Action())
+        assert info["step"].in_route_lanes is inside, offset

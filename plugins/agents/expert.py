@@ -2,16 +2,22 @@
 
 It reads the world's privileged state (route, actors, lights) and drives with
 
-* **lateral control**: pure pursuit on the route polyline, with a look-ahead
-  distance growing with speed, converted to ``steer`` through the vehicle's
-  maximum steering angle;
+* **lateral control**: the Stanley law on the route polyline at the front axle,
+  ``delta = heading error + atan(k e / (v + v_soft))`` (the cross-track term
+  weakens with speed), converted to ``steer`` through the vehicle's maximum
+  steering angle. Unlike pure pursuit it does not cut corners, and a car that
+  cuts corners or drifts out of a turn touches the cars parked at the kerb
+  (0.8 m of lateral room in ``pymunk_town``);
 * **longitudinal control**: a PID on a target speed. The target comes from a
   speed profile along the route ahead, the minimum of the speed limit, a
   curvature limit ``sqrt(a_lat / kappa)`` and comfortable-deceleration ramps
   ``v^2 <= v_c^2 + 2 a_comf (s_c - s)`` towards every constraint point
   ``(s_c, v_c)``: red (and stoppable yellow) lights on the route, pedestrians in
   or predicted to enter its path, vehicles ahead (time gap + minimum gap) and
-  parked cars that block the lane.
+  parked cars that block the lane. An actor predicted to enter the path is
+  ignored when the ego, at its present speed, is past the entry point
+  ``clear_time`` before the actor arrives: stopping there would leave the ego
+  standing in the actor's way.
 
 After every :meth:`ExpertAgent.act` the agent stores an :class:`ExpertPlan` in
 ``last_plan``: the action, the positions it expects to reach at the next
@@ -32,6 +38,7 @@ from tocd_bench.base import Action, Agent, EdgeObservation, PluginConfig, Route
 from tocd_bench.registry import register_agent
 
 _ACTOR_FIELDS = operator.attrgetter("position", "velocity", "heading", "length", "width", "kind")
+_MAX_ACTOR_SPEED = 15.0  # [m/s] bound on other actors' speed, for the reach pre-filter
 _ROUTE_PAD = 80.0  # [m] straight extension past the goal, so that previews never run out
 _EPS = 1e-6
 
@@ -40,10 +47,10 @@ _EPS = 1e-6
 class ExpertConfig(PluginConfig):
     """Expert parameters (defaults tuned on the ``pymunk_town`` training towns)."""
 
-    # lateral: pure pursuit
-    lookahead_min: float = 3.0  # [m] look-ahead distance at standstill
-    lookahead_gain: float = 0.6  # [s] extra look-ahead per m/s of speed
-    lookahead_max: float = 10.0  # [m]
+    # lateral: Stanley on the front axle
+    stanley_gain: float = 1.5  # [1/s] cross-track gain k: atan(k e / (v + v_soft))
+    stanley_soft: float = 1.0  # [m/s] v_soft, keeps the cross-track term finite at standstill
+    heading_preview: float = 0.1  # [s] path heading read this far ahead (control lag)
     # vehicle geometry (defaults: pymunk_town's ego, ``VehicleParams``)
     wheelbase: float = 2.8  # [m] front to rear axle
     rear_axle: float = 1.5  # [m] from the vehicle centre back to the rear axle
@@ -65,8 +72,11 @@ class ExpertConfig(PluginConfig):
     gap_gain: float = 0.5  # [1/s] speed reduction per metre of gap deficit
     pedestrian_margin: float = 3.0  # [m] front bumper to a pedestrian's path when stopped
     lateral_margin: float = 0.4  # [m] clearance added to the half widths for "in path"
-    prediction_time: float = 2.0  # [s] how far ahead actors' motion is extrapolated
-    prediction_steps: int = 5  # [-] samples of that extrapolation (including t = 0)
+    prediction_time: float = 4.0  # [s] how far ahead pedestrians' motion is extrapolated
+    vehicle_prediction_time: float = 2.0  # [s] the same for vehicles (lanes curve)
+    prediction_steps: int = 9  # [-] samples of [0, prediction_time], including t = 0
+    clear_time: float = 0.5  # [s] margin between the ego and a crossing actor, before or after
+    commit_decel: float = 5.0  # [m/s^2] harder braking than this to yield means "pass instead"
     # longitudinal PID on speed error [m/s]
     kp: float = 0.6  # [1/(m/s)]
     ki: float = 0.15  # [1/m]
@@ -131,7 +141,10 @@ class _RouteCache:
         tan = seg / ds[:, None]
         self.tangent = np.concatenate([tan, tan[-1:]])  # [N, 2] forward unit tangent
         self.normal = self.tangent[:, ::-1] * np.array([-1.0, 1.0])  # [N, 2] left unit normal
+        self.sq_norm = np.einsum("ij,ij->i", pts, pts)  # [N] |p|^2 [m^2]
         heading = np.unwrap(np.arctan2(tan[:, 1], tan[:, 0]))
+        self.heading = heading.tolist()  # [N-1] per segment [rad]
+        self.s_mid = (0.5 * (self.s[:-1] + self.s[1:])).tolist()  # [N-1] segment middles [m]
         # turning per point, averaged over `window` metres, is the curvature [1/m]
         dtheta = np.concatenate([[0.0], np.diff(heading), [0.0]])
         spacing = max(float(np.median(ds)), 0.1)
@@ -156,32 +169,42 @@ class _RouteCache:
         """The point kept here for point ``route_index`` of the world's route."""
         return self._index[min(max(route_index, 0), len(self._index) - 1)]
 
-    def point_at(self, s: float) -> tuple[float, float]:
-        """Route point at arc length ``s`` [m] (linear interpolation)."""
-        i = min(max(bisect.bisect_right(self.s_list, s) - 1, 0), len(self.s_list) - 2)
-        s0, s1 = self.s_list[i], self.s_list[i + 1]
-        w = min(max((s - s0) / (s1 - s0), 0.0), 1.0)
-        return (self.px[i] + w * (self.px[i + 1] - self.px[i]),
-                self.py[i] + w * (self.py[i + 1] - self.py[i]))
+    def heading_at(self, s: float) -> float:
+        """Route heading [rad] at arc length ``s`` [m], interpolated between segment middles
+        (unwrapped, so it is smooth through the polyline's vertices)."""
+        mid = self.s_mid
+        i = min(max(bisect.bisect_right(mid, s) - 1, 0), len(mid) - 2)
+        w = min(max((s - mid[i]) / (mid[i + 1] - mid[i]), 0.0), 1.0)
+        return self.heading[i] + w * (self.heading[i + 1] - self.heading[i])
 
-    def locate(self, x: float, y: float, hint: int) -> tuple[float, int]:
-        """Arc length [m] of the projection of ``(x, y)`` on the route near point ``hint``,
-        and the index of the segment it falls on."""
+    def _project(self, x: float, y: float, hint: int) -> tuple[float, int, float, float]:
         s_list, px, py, tx, ty = self.s_list, self.px, self.py, self.tx, self.ty
-        best, best_s, best_i = math.inf, 0.0, 0
-        for i in range(max(hint - 2, 0), min(hint + 3, len(s_list) - 1)):
+        best, best_i, best_along = math.inf, 0, 0.0
+        for i in range(max(hint - 2, 0), min(hint + 4, len(s_list) - 1)):
             dx, dy = x - px[i], y - py[i]
             along = min(max(dx * tx[i] + dy * ty[i], 0.0), s_list[i + 1] - s_list[i])
             ox, oy = dx - along * tx[i], dy - along * ty[i]
             d = ox * ox + oy * oy
             if d < best:
-                best, best_s, best_i = d, s_list[i] + along, i
-        return best_s, best_i
+                best, best_i, best_along = d, i, along
+        dx, dy = x - px[best_i], y - py[best_i]
+        return s_list[best_i] + best_along, best_i, dx, dy
+
+    def locate(self, x: float, y: float, hint: int) -> tuple[float, int]:
+        """Arc length [m] of the projection of ``(x, y)`` on the route near point ``hint``,
+        and the index of the segment it falls on."""
+        s, i, _, _ = self._project(x, y, hint)
+        return s, i
+
+    def frenet(self, x: float, y: float, hint: int) -> tuple[float, float]:
+        """Arc length [m] and signed lateral offset [m] (> 0 left of the route) of ``(x, y)``."""
+        s, i, dx, dy = self._project(x, y, hint)
+        return s, self.tx[i] * dy - self.ty[i] * dx
 
 
 @register_agent("expert", config=ExpertConfig)
 class ExpertAgent(Agent):
-    """Privileged autopilot: pure pursuit + PID on a constraint-aware speed profile.
+    """Privileged autopilot: Stanley steering + PID on a constraint-aware speed profile.
 
     ``last_plan`` (an :class:`ExpertPlan`) describes the latest :meth:`act`; it is
     computed on first access, so that evaluation runs never pay for it.
@@ -259,18 +282,19 @@ class ExpertAgent(Agent):
         cons: list[tuple[float, float, str]] = []  # (s_c [m], v_c [m/s], reason)
         self._light_constraints(p, s_ego, speed, half_len, cons)
         if p.actors:
-            self._actor_constraints(p, s_ego, speed, half_len, half_wid, i0, i1, cons)
+            self._actor_constraints(p, s_ego, speed, math.sqrt(cruise2), half_len, half_wid,
+                                    i0, i1, cons)
         target, reason, v2prof = self._profile(s_ego, speed, ws, wsl, v2cap, why, cons)
 
         # ---- lateral: pure pursuit from the rear axle
-        lookahead = min(cfg.lookahead_min + cfg.lookahead_gain * speed, cfg.lookahead_max)
-        gx, gy = r.point_at(s_ego + lookahead)
-        dx, dy = gx - ex, gy - ey
-        fx = dx * ch + dy * sh + cfg.rear_axle  # forward of the rear axle
-        fy = dx * sh - dy * ch  # right
-        curvature = 2.0 * fy / max(fx * fx + fy * fy, _EPS)  # > 0 turns right
-        steer = math.atan(cfg.wheelbase * curvature) / cfg.max_steer_angle
-        steer = min(max(steer, -1.0), 1.0)
+        # ---- lateral: Stanley, i.e. heading error + atan(k e / (v + v_soft)) at the front
+        # axle; exact on arcs (no corner cutting), which keeps clear of kerb-side cars
+        front = cfg.wheelbase - cfg.rear_axle
+        s_front, left = r.frenet(ex + front * ch, ey + front * sh, i0)
+        heading_err = r.heading_at(s_front + cfg.heading_preview * speed) - ego.heading
+        heading_err = (heading_err + math.pi) % (2.0 * math.pi) - math.pi
+        delta = heading_err - math.atan(cfg.stanley_gain * left / (speed + cfg.stanley_soft))
+        steer = min(max(-delta / cfg.max_steer_angle, -1.0), 1.0)  # delta > 0 is CCW
 
         # ---- longitudinal: PID on the speed error, full brake to hold a standstill
         err = target - speed
@@ -320,8 +344,8 @@ class ExpertAgent(Agent):
             if stop:
                 cons.append((s_line - cfg.stop_line_margin - half_len, 0.0, "light"))
 
-    def _actor_constraints(self, p, s_ego: float, speed: float, half_len: float,
-                           half_wid: float, i0: int, i1: int,
+    def _actor_constraints(self, p, s_ego: float, speed: float, cruise: float,
+                           half_len: float, half_wid: float, i0: int, i1: int,
                            cons: list[tuple[float, float, str]]) -> None:
         """Constraints from actors in the path now, or predicted to enter it ahead.
 
@@ -332,23 +356,22 @@ class ExpertAgent(Agent):
         cfg, r = self.cfg, self._route
         pos_, vel_, hdg_, len_, wid_, kind_ = zip(*map(_ACTOR_FIELDS, p.actors), strict=True)
         pos = np.array(pos_, dtype=np.float64)  # [M, 2]
-        vel = np.array(vel_, dtype=np.float64)  # [M, 2]
-        samples = pos[:, None, :] + vel[:, None, :] * self._t[None, :, None]  # [M, T, 2]
-        # only actors with a sample within reach of the window can be in the path; the
-        # window lies within half its arc length of its chord's midpoint
+        # only actors that can come within reach of the window matter; the window lies
+        # within half its arc length of its chord's midpoint
         wpts = r.points[i0:i1]
-        centre = 0.5 * (wpts[0] + wpts[-1])
+        d = pos - 0.5 * (wpts[0] + wpts[-1])
         radius = (0.5 * (r.s_list[i1 - 1] - r.s_list[i0]) + half_wid + cfg.lateral_margin
-                  + max(max(len_), max(wid_)))
-        d = samples - centre
-        near = np.flatnonzero((np.einsum("ijk,ijk->ij", d, d) < radius * radius).any(axis=1))
+                  + max(max(len_), max(wid_)) + cfg.prediction_time * _MAX_ACTOR_SPEED)
+        near = np.flatnonzero(np.einsum("ij,ij->i", d, d) < radius * radius)
         if not len(near):
             return
+        vel = np.array(vel_, dtype=np.float64)[near]  # [m, 2]
+        samples = pos[near, None, :] + vel[:, None, :] * self._t[None, :, None]  # [m, T, 2]
         m, nt = len(near), len(self._t)
         geo = np.array((hdg_, len_, wid_), dtype=np.float64)[:, near]  # [3, m]
-        flat = samples[near].reshape(-1, 2)  # [m*T, 2]
-        diff = flat[:, None, :] - wpts[None, :, :]
-        j = np.einsum("ijk,ijk->ij", diff, diff).argmin(axis=1)  # nearest window point
+        flat = samples.reshape(-1, 2)  # [m*T, 2]
+        # nearest window point: argmin |w|^2 - 2 f.w (|f|^2 is the same along a row)
+        j = np.argmin(r.sq_norm[i0:i1] - 2.0 * (flat @ wpts.T), axis=1)
         rel = flat - wpts[j]
         tj, nj = r.tangent[i0:i1][j], r.normal[i0:i1][j]
         along = np.einsum("ij,ij->i", rel, tj).reshape(m, nt)
@@ -363,7 +386,9 @@ class ExpertAgent(Agent):
         lengthwise = 0.5 * (ln * cs + wd * sn)
         # |along| bound: a sample beyond the window's ends projects onto an end point
         inside = (np.abs(lat) < half_wid + across + cfg.lateral_margin) & (np.abs(along) < 2.0)
-        inside &= s_proj > s_ego
+        inside &= (s_proj > s_ego) & (self._t <= np.where(
+            np.array([kind_[n] == "pedestrian" for n in near])[:, None],
+            cfg.prediction_time, cfg.vehicle_prediction_time))
         now = inside[:, 0]
         rear = s_proj - lengthwise - half_len  # [m, T] where the ego's centre may go at most
         for i in np.flatnonzero(now).tolist():
@@ -372,19 +397,38 @@ class ExpertAgent(Agent):
                 cons.append((float(rear[i, 0]) - cfg.pedestrian_margin, 0.0, "pedestrian"))
                 continue
             # follow a vehicle at its speed along the route; parked cars stand still
-            v_along = max(float(vel[near[i]] @ tj[i * nt]), 0.0) if kind == "vehicle" else 0.0
+            v_along = max(float(vel[i] @ tj[i * nt]), 0.0) if kind == "vehicle" else 0.0
             why = "static" if kind == "parked" else "vehicle"
             gap = float(rear[i, 0]) - s_ego - cfg.min_gap - cfg.time_gap * speed
             if gap >= 0.0:
                 cons.append((s_ego + gap, v_along, why))
             else:  # closer than wished: drop below its speed to open the gap again
                 cons.append((s_ego, max(v_along + cfg.gap_gain * gap, 0.0), why))
-        # not in the path now, predicted to enter it ahead: stop short of the entry
+        # not in the path now but predicted to cross it ahead: a conflict only if the ego
+        # would be at the crossing point while the actor is in the path (pedestrians do not
+        # stop for cars, so standing in their way is no safer than passing in front)
+        t = self._t
+        last = len(t) - 1
         for i in np.flatnonzero(~now & inside.any(axis=1)).tolist():
-            k = int(np.argmax(inside[i]))
+            row = inside[i]
+            k = int(np.argmax(row))  # first sample in the path
+            k_out = last - int(np.argmax(row[::-1]))  # last sample in the path
+            t_enter = float(t[k - 1])  # last sample still outside: the earliest entry
+            t_exit = float(t[k_out + 1]) if k_out < last else math.inf
+            near_edge = float(rear[i, k]) - s_ego  # ego centre travel to touch the actor
+            d_clear = near_edge + 2.0 * (float(lengthwise[i, k]) + half_len)  # ... to pass it
+            if speed * (t_enter - cfg.clear_time) > d_clear:
+                continue  # passes in front, at its present speed
+            if near_edge > cruise * (t_exit + cfg.clear_time):
+                continue  # arrives after the actor has crossed, even at cruise speed
             ped = kind_[near[i]] == "pedestrian"
-            margin = cfg.pedestrian_margin if ped else cfg.min_gap
-            cons.append((float(rear[i, k]) - margin, 0.0, "pedestrian" if ped else "vehicle"))
+            stop_at = float(rear[i, k]) - (cfg.pedestrian_margin if ped else cfg.min_gap)
+            brake_room = stop_at - s_ego
+            if speed * speed > 2.0 * cfg.commit_decel * max(brake_room, 0.0) and (
+                speed * float(t[k]) > d_clear
+            ):
+                continue  # too late to stop short of it, early enough to pass in front
+            cons.append((stop_at, 0.0, "pedestrian" if ped else "vehicle"))
 
     def _profile(self, s_ego: float, speed: float, ws: np.ndarray, wsl: list[float],
                  v2cap: np.ndarray, why: np.ndarray, cons: list[tuple[float, float, str]]

@@ -37,7 +37,6 @@ from .sim import (
     CAR_LENGTH,
     CAR_WIDTH,
     LIGHT_NAMES,
-    PED_SIZE,
     RED,
     Traffic,
     TrafficParams,
@@ -74,6 +73,7 @@ class CameraConfig:
     max_distance: float = 80.0  # [m] actors and lights drawn up to here
     map_ppm: float = 10.0  # [px/m] resolution of the pre-rendered town map
     topdown_range: float = 40.0  # [m] width of the top-down view
+    smooth: bool = False  # bilinear map sampling (nicer, ~2x slower ground); else nearest
 
 
 @dataclass
@@ -169,53 +169,63 @@ class PymunkTown(World):
                               self.weather.friction, VehicleParams())
         # camera and weather
         cc = cfg.camera
-        key = f"{town.name}"
+        key = town.name
         camera = self._cameras.get(key)
         if camera is None:
             self._cameras.clear()  # one town's camera (and map) at a time
             camera = cam.Camera(town, cc.height, cc.width, cc.mode, cc.fov, cc.mount_height,
                                 cc.mount_forward, cc.pitch, cc.max_distance, cc.map_ppm,
-                                cc.topdown_range)
+                                cc.topdown_range, cc.smooth)
             self._cameras[key] = camera
         self.camera = camera
         cone = camera.headlight_cone() if self.weather.headlights else None
         self.effects = WeatherEffects(self.weather, cc.height, cc.width, *camera.horizon(), cone,
                                       camera_rng)
-        nv, npd, npk = len(tr.v_s), len(tr.p_s), len(tr.parked_xy)
+        nv, npd, npk = tr.nv, tr.np_, len(tr.parked_pos)
         self.n_actors = (nv, npd, npk)
-        length, width, height = cam.actor_sizes(nv, npd, npk)
-        colour = np.concatenate([cam.CAR_COLOURS[tr.v_colour].reshape(-1, 3),
-                                 np.tile(cam.PED_COLOUR, (npd, 1)),
-                                 np.tile(cam.PARKED_COLOUR, (npk, 1))]).astype(np.int32)
-        self._sizes = (length, width, height, colour)
-        self._radius = np.hypot(length, width) / 2
-        self._kinds = ["vehicle"] * nv + ["pedestrian"] * npd + ["parked"] * npk
+        length, width, height, corners, colours = cam.actor_shapes(nv, npd, npk, tr.v_colour)
+        self._shape = (length, width, height, corners, colours)
+        self._lamps = nv if self.weather.headlights else 0
+        mh = cfg.camera.mount_height
+        self._up = np.stack([np.full(len(height), -mh), height - mh], 1)
+        self._radius = np.hypot(length, width) / 2 + EGO_RADIUS
         self._events_of = ["collision_vehicle"] * nv + ["collision_pedestrian"] * npd + [
             "collision_static"] * npk
+        self._actor_static = (["vehicle"] * nv + ["pedestrian"] * npd,
+                              length.tolist(), width.tolist())
+        self._actor_size = np.stack([length, width], 1)
+        self._actor_kind = np.repeat(np.arange(3, dtype=np.int8), [nv, npd, npk])
         self._parked_states = [
             ActorState(nv + npd + 1 + k, "parked", tr.parked_xy[k].copy(),
                        float(tr.parked_heading[k]), np.zeros(2), CAR_LENGTH, CAR_WIDTH)
             for k in range(npk)]
+        self._stop_mid = town.stop_lines.mean(1) @ np.array([1.0, 1j]) if len(town.lights) \
+            else np.zeros(0, complex)
+        self._route_c = pts[:, 0] + 1j * pts[:, 1]
+        self._junction_c = plan.junctions[:, 0] + 1j * plan.junctions[:, 1]
         self.slot = 0
         self.route_index = 0
         self._contacts: dict[int, int] = {}
         self._ego_prev = start.astype(float).copy()
         self.light_state, self.light_ttc = tr.lights(0.0)
+        self._poses = self._actor_poses()
         obs, step = self._observe([])
         return obs, {"route": plan.route, "step": step}
 
     def step(self, action: Action) -> tuple[Observation, float, bool, bool, dict[str, Any]]:
-        a = action.clipped()
         cfg = self.cfg
         tr = self.traffic
-        self.ego.step(a.steer, a.throttle, a.brake, self.tau, cfg.substeps)
+        # clip like Action.clipped(), in plain floats (numpy scalars cost more per call)
+        steer = min(max(float(action.steer), -1.0), 1.0)
+        throttle = min(max(float(action.throttle), 0.0), 1.0)
+        brake = min(max(float(action.brake), 0.0), 1.0)
+        self.ego.step(steer, throttle, brake, self.tau, cfg.substeps)
         x, y, h, vx, vy, _ = self.ego.state()
-        ego_xy = np.array([x, y])
         self.slot += 1
-        t = self.slot * self.tau
-        self.light_state, self.light_ttc = tr.lights(t)
-        tr.step(self.tau, self.light_state, ego_xy, np.array([vx, vy]), h)
-        events = self._events(ego_xy, h)
+        self.light_state, self.light_ttc = tr.lights(self.slot * self.tau)
+        tr.step(self.tau, complex(x, y), complex(vx, vy), complex(math.cos(h), math.sin(h)))
+        self._poses = self._actor_poses()
+        events = self._events(x, y, h)
         s_before = self.plan.s[self.route_index]
         obs, step = self._observe(events)
         reward = float(self.plan.s[self.route_index] - s_before)
@@ -224,35 +234,41 @@ class PymunkTown(World):
         return obs, reward, terminated, False, {"step": step, "route": self.plan.route}
 
     # ------------------------------------------------------------------ internals
-    def _all_actors(self) -> tuple[np.ndarray, np.ndarray]:
+    def _actor_poses(self) -> tuple[np.ndarray, np.ndarray]:
+        """``[M]`` complex positions and unit directions: NPCs, pedestrians, parked cars."""
         tr = self.traffic
-        xy = np.concatenate([tr.v_xy, tr.p_xy, tr.parked_xy])
-        hd = np.concatenate([tr.v_heading, tr.p_heading, tr.parked_heading])
-        return xy, hd
+        return (np.concatenate([tr.v_pos, tr.p_pos, tr.parked_pos]),
+                np.concatenate([tr.v_dir, tr.p_face, tr.parked_dir]))
 
-    def _events(self, ego_xy: np.ndarray, ego_h: float) -> list[Event]:
+    def _events(self, x: float, y: float, h: float) -> list[Event]:
         events: list[Event] = []
-        pos = (float(ego_xy[0]), float(ego_xy[1]))
-        xy, hd = self._all_actors()
-        d = xy - ego_xy
-        near = np.flatnonzero(d[:, 0] ** 2 + d[:, 1] ** 2 < (EGO_RADIUS + self._radius) ** 2)
-        length, width = self._sizes[0], self._sizes[1]
-        ego_box = (pos[0], pos[1], ego_h, CAR_LENGTH + 0.1, CAR_WIDTH + 0.1)
-        for k in near:
-            box = (float(xy[k, 0]), float(xy[k, 1]), float(hd[k]), float(length[k]),
-                   float(width[k]))
-            if not boxes_overlap(ego_box, box):
-                continue
-            aid = int(k) + 1
-            last = self._contacts.get(aid)
-            if last is None or self.slot - last > CONTACT_MEMORY:
-                events.append(Event(self._events_of[k], self.slot, pos, aid))
-            self._contacts[aid] = self.slot
+        pos = (x, y)
+        ego = complex(x, y)
+        apos, adir = self._poses
+        near = np.flatnonzero(np.abs(apos - ego) < self._radius)
+        if len(near):
+            length, width = self._shape[0], self._shape[1]
+            ego_box = (x, y, h, CAR_LENGTH + 0.1, CAR_WIDTH + 0.1)
+            for k in near.tolist():
+                box = (apos[k].real, apos[k].imag, float(np.angle(adir[k])), float(length[k]),
+                       float(width[k]))
+                if not boxes_overlap(ego_box, box):
+                    continue
+                aid = k + 1
+                last = self._contacts.get(aid)
+                if last is None or self.slot - last > CONTACT_MEMORY:
+                    events.append(Event(self._events_of[k], self.slot, pos, aid))
+                self._contacts[aid] = self.slot
         town = self.town
-        if len(town.lights):
-            crossed = crossed_lines(self._ego_prev, ego_xy, town.stop_lines, town.light_heading)
-            for k in np.flatnonzero(crossed & (self.light_state == RED)):
-                events.append(Event("red_light", self.slot, pos, int(k)))
+        ego_xy = np.array(pos)
+        # a stop line is at most half a lane (plus one slot of motion) from a crossing ego
+        moved = ego_xy[0] != self._ego_prev[0] or ego_xy[1] != self._ego_prev[1]
+        close = np.flatnonzero(np.abs(self._stop_mid - ego) < 4.0) if moved else ()
+        if len(close):
+            crossed = crossed_lines(self._ego_prev, ego_xy, town.stop_lines[close],
+                                    town.light_heading[close])
+            for k in close[crossed & (self.light_state[close] == RED)].tolist():
+                events.append(Event("red_light", self.slot, pos, k))
         self._ego_prev = ego_xy
         return events
 
@@ -260,10 +276,10 @@ class PymunkTown(World):
         """Route index reached (monotone, searched in a window ahead) and lateral offset [m]."""
         pts = self.plan.route.points
         i0 = self.route_index
-        win = pts[i0:i0 + 40]
-        d2 = (win[:, 0] - x) ** 2 + (win[:, 1] - y) ** 2
-        j = i0 + int(np.argmin(d2))
-        lat = math.sqrt(float(d2[j - i0]))
+        d = np.abs(self._route_c[i0:i0 + 40] - complex(x, y))
+        k = int(np.argmin(d))
+        j = i0 + k
+        lat = float(d[k])
         for a, b in ((j - 1, j), (j, j + 1)):
             if a < 0 or b >= len(pts):
                 continue
@@ -281,46 +297,56 @@ class PymunkTown(World):
         x, y, h, vx, vy, speed = self.ego.state()
         plan = self.plan
         self.route_index, lat = self._progress(x, y)
-        inside = lat <= LANE_WIDTH / 2
-        if not inside and len(plan.junctions):
-            j = plan.junctions
-            inside = bool(np.any((j[:, 0] - x) ** 2 + (j[:, 1] - y) ** 2 < j[:, 2] ** 2))
+        junction = bool(np.any(np.abs(self._junction_c - complex(x, y)) < plan.junctions[:, 2]))
+        # CARLA's OutsideRouteLanesTest: inside the route's lane, or in a junction it crosses
+        inside = lat <= LANE_WIDTH / 2 or junction
         step = StepInfo((x, y), float(speed), bool(inside), events)
         # measurements: command of the next route point, target = next coarse node (ego frame)
         pts, cmds = plan.route.points, plan.route.commands
         i = min(self.route_index + 1, len(pts) - 1)
-        s_here = plan.s[self.route_index]
         coarse = plan.coarse
-        k = int(np.searchsorted(plan.s[coarse], s_here + TARGET_MIN))
-        tgt = pts[coarse[min(k, len(coarse) - 1)]]
+        k = int(np.searchsorted(plan.coarse_s, plan.s[self.route_index] + TARGET_MIN))
+        target_index = int(coarse[min(k, len(coarse) - 1)])
+        tgt = pts[target_index]
         c, s = math.cos(h), math.sin(h)
         dx, dy = tgt[0] - x, tgt[1] - y
         target = np.array([dx * c + dy * s, dx * s - dy * c], np.float32)
         meas = Measurements(float(speed), int(cmds[i]), target, self.slot)
         # camera
-        xy, hd = self._all_actors()
-        length, width, height, colour = self._sizes
-        town = self.town
-        scene = cam.Scene(xy, hd, length, width, height, colour, town.light_pole,
-                          town.light_heading, self.light_state)
+        apos, adir = self._poses
+        corners, colours = self._shape[3], self._shape[4]
+        scene = cam.Scene(apos, adir, corners, self._up, colours, self.light_state, self._lamps)
         self.effects.k = int(self.camera_rng.integers(1 << 30))
         image = self.camera.render((x, y, h), scene, self.effects)
-        obs = Observation(image, meas, self._privileged(x, y, h, vx, vy))
+        obs = Observation(image, meas,
+                          self._privileged(x, y, h, vx, vy, junction, target_index))
         return obs, step
 
-    def _privileged(self, x: float, y: float, h: float, vx: float, vy: float) -> PrivilegedState:
+    def _privileged(self, x: float, y: float, h: float, vx: float, vy: float,
+                    junction: bool, target_index: int) -> PrivilegedState:
         tr, town, plan = self.traffic, self.town, self.plan
-        nv, npd, _ = self.n_actors
+        nv, npd, npk = self.n_actors
+        nm = nv + npd
         ego = ActorState(0, "ego", np.array([x, y]), h, np.array([vx, vy]), CAR_LENGTH,
                          CAR_WIDTH)
-        vel = tr.v_speed[:, None] * np.stack([np.cos(tr.v_heading), np.sin(tr.v_heading)], 1)
-        actors = [ActorState(k + 1, "vehicle", tr.v_xy[k], float(tr.v_heading[k]), vel[k],
-                             CAR_LENGTH, CAR_WIDTH) for k in range(nv)]
-        actors += [ActorState(nv + k + 1, "pedestrian", tr.p_xy[k], float(tr.p_heading[k]),
-                              tr.p_vel[k], PED_SIZE, PED_SIZE) for k in range(npd)]
+        apos, adir = self._poses
+        position = _xy(apos)
+        velocity = _xy(np.concatenate([tr.v_speed * tr.v_dir, tr.p_cvel, np.zeros(npk)]))
+        heading = np.angle(adir)
+        hl = heading[:nm].tolist()
+        kinds, lengths, widths = self._actor_static
+        actors = [ActorState(k + 1, kinds[k], position[k], hl[k], velocity[k], lengths[k],
+                             widths[k]) for k in range(nm)]
         actors += self._parked_states
-        names, ttc = LIGHT_NAMES, self.light_ttc
-        lights = {k: LightState(k, town.stop_lines[k], names[int(st)], float(ttc[k]))
-                  for k, st in enumerate(self.light_state)}
-        return PrivilegedState(self.slot, ego, plan.route, plan.s, self.route_index,
-                               plan.lights, lights, actors, LANE_WIDTH, self.cfg.speed_limit)
+        names = [LIGHT_NAMES[q] for q in self.light_state.tolist()]
+        ttc = self.light_ttc.tolist()
+        lines = town.stop_lines
+        lights = {k: LightState(k, lines[k], names[k], ttc[k]) for k in range(len(names))}
+        return PrivilegedState(
+            self.slot, ego, plan.route, plan.s, self.route_index, plan.lights, lights, actors,
+            LANE_WIDTH, self.cfg.speed_limit, position, velocity, heading, self._actor_size,
+            self._actor_kind, junction, target_index)
+
+
+def _xy(c: np.ndarray) -> np.ndarray:
+    return np.stack([c.real, c.imag], axis=1)

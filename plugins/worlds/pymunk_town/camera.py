@@ -31,6 +31,7 @@ CAR_COLOURS = np.array([(200, 40, 40), (40, 70, 190), (230, 230, 235), (30, 30, 
 PARKED_COLOUR = (110, 100, 90)
 PED_COLOUR = (240, 120, 20)
 LIGHT_COLOURS = ((40, 255, 60), (255, 210, 0), (255, 30, 30))
+TAIL_LAMP, HEAD_LAMP = (255, 40, 30), (255, 245, 200)
 SHIFT = 2  # fixed-point bits for sub-pixel polygon drawing
 
 
@@ -107,6 +108,18 @@ def town_map(name: str, ppm: float) -> MapImage:
     return m
 
 
+@functools.lru_cache(maxsize=3)
+def town_map_far(name: str, ppm: float) -> MapImage:
+    """The map at a quarter of the resolution, for the far ground (a one-level mipmap)."""
+    m = town_map(name, ppm)
+    small = cv2.resize(m.image, None, fx=FAR_SCALE, fy=FAR_SCALE, interpolation=cv2.INTER_AREA)
+    return MapImage(small, m.x0, m.y1, m.ppm * FAR_SCALE)
+
+
+FAR_SCALE = 0.25
+FAR_FROM = 12.0  # [m] ground farther than this is sampled from the quarter-resolution map
+
+
 class Camera:
     """Renders the ego's view.
 
@@ -132,15 +145,19 @@ class Camera:
         Map resolution [px/m].
     topdown_range : float
         Width of the top-down view [m].
+    smooth : bool
+        Bilinear map sampling (else nearest neighbour: about twice as fast).
     """
 
     def __init__(self, town: Town, height: int, width: int, mode: str, fov: float,
                  mount_height: float, mount_forward: float, pitch: float, max_distance: float,
-                 ppm: float, topdown_range: float) -> None:
+                 ppm: float, topdown_range: float, smooth: bool = False) -> None:
         if mode not in ("forward", "topdown"):
             raise ValueError(f"unknown camera mode {mode!r}; choose from ['forward', 'topdown']")
         self.town = town
         self.map = town_map(town.name, ppm)
+        self.far = town_map_far(town.name, ppm)
+        self.interp = (cv2.INTER_LINEAR if smooth else cv2.INTER_NEAREST) | cv2.WARP_INVERSE_MAP
         self.h, self.w, self.mode = height, width, mode
         self.f = (width / 2) / math.tan(math.radians(fov) / 2)
         self.cx, self.cy = width / 2, height / 2
@@ -164,7 +181,17 @@ class Camera:
         mp = self.map
         self.M = np.array([[mp.ppm, 0.0, -mp.x0 * mp.ppm], [0.0, -mp.ppm, mp.y1 * mp.ppm],
                            [0.0, 0.0, 1.0]])
+        self.M_far = np.diag([FAR_SCALE, FAR_SCALE, 1.0]) @ self.M
+        # rows above vs see ground beyond FAR_FROM
+        b = (mount_height * ct - FAR_FROM * st) / (FAR_FROM * ct + mount_height * st)
+        self.vs = int(np.clip(math.ceil(self.cy + self.f * b), self.v0, height))
+        shift = np.array([[1.0, 0.0, 0.0], [0.0, 1.0, self.vs - self.v0], [0.0, 0.0, 1.0]])
+        self.G_near = self.G @ shift
         self.border = tuple(int(c) for c in GRASS)
+        self.st, self.ct = st, ct
+        self.tan_half = self.w / (2 * self.f)
+        self.pole = town.light_pole[:, 0] + 1j * town.light_pole[:, 1]
+        self.pole_dir = np.exp(1j * town.light_heading)
 
     def horizon(self) -> tuple[int, int]:
         """The first row below the horizon and the first row of drawn ground [px]."""
@@ -192,7 +219,7 @@ class Camera:
         ego : tuple[float, float, float]
             Ego ``(x, y, heading)`` [m], [rad].
         scene : Scene
-            Other actors and lights.
+            Other actors and the light states.
         effects : WeatherEffects
             The weather (``effects.k`` picks the bank entries of this frame).
         """
@@ -202,83 +229,102 @@ class Camera:
         c, s = math.cos(psi), math.sin(psi)
         camx, camy = x + self.mf * c, y + self.mf * s
         T = np.array([[c, s, camx], [s, -c, camy], [0.0, 0.0, 1.0]])
-        H = self.M @ T @ self.G
         img = np.empty((self.h, self.w, 3), np.uint8)
         img[: self.v0] = effects.sky
-        cv2.warpPerspective(self.map.image, H, (self.w, self.h - self.v0), dst=img[self.v0:],
-                            flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
-                            borderMode=cv2.BORDER_CONSTANT, borderValue=self.border)
-        heads = self._actors(img, camx, camy, c, s, scene)
+        v0, vs = self.v0, self.vs
+        if vs > v0:
+            cv2.warpPerspective(self.far.image, self.M_far @ T @ self.G, (self.w, vs - v0),
+                                dst=img[v0:vs], flags=self.interp,
+                                borderMode=cv2.BORDER_CONSTANT, borderValue=self.border)
+        if self.h > vs:
+            cv2.warpPerspective(self.map.image, self.M @ T @ self.G_near, (self.w, self.h - vs),
+                                dst=img[vs:], flags=self.interp,
+                                borderMode=cv2.BORDER_CONSTANT, borderValue=self.border)
+        cam, back = complex(camx, camy), complex(c, -s)
+        lamps = self._boxes(img, cam, back, scene)
+        heads = self._poles(img, cam, back, scene.light_state) + lamps
         img = effects.apply(img)
         for centre, r, col in heads:
             cv2.circle(img, centre, r, col, -1, cv2.LINE_AA, SHIFT)
         return effects.finish(img, effects.k)
 
-    def _project(self, X: np.ndarray, Y: np.ndarray, Z: np.ndarray, camx: float, camy: float,
-                 c: float, s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        dx, dy = X - camx, Y - camy
-        fwd = dx * c + dy * s
-        right = dx * s - dy * c
-        up = Z - self.mh
-        st, ct = math.sin(self.th), math.cos(self.th)
-        zc = ct * fwd - st * up
-        yc = -st * fwd - ct * up
+    def _uv(self, fwd: np.ndarray, right: np.ndarray, up: np.ndarray | float
+            ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Pixel ``(u, v)`` and depth of camera-relative points (forward, right, up) [m]."""
+        zc = self.ct * fwd - self.st * up
         zs = np.maximum(zc, 1e-3)
-        return self.cx + self.f * right / zs, self.cy + self.f * yc / zs, zc
+        v = self.cy - self.f * (self.st * fwd + self.ct * up) / zs
+        return self.cx + self.f * right / zs, v, zc
 
-    def _actors(self, img: np.ndarray, camx: float, camy: float, c: float, s: float,
-                scene: Scene) -> list[tuple[tuple[int, int], int, tuple[int, int, int]]]:
-        xy, hd, ln, wd, ht, col = scene.xy, scene.heading, scene.length, scene.width, \
-            scene.height, scene.colour
-        dx, dy = xy[:, 0] - camx, xy[:, 1] - camy
-        fwd = dx * c + dy * s
-        right = dx * s - dy * c
-        near = (fwd > 1.0) & (fwd < self.maxd) & (np.abs(right) < fwd * self.w / self.f + 4.0)
-        idx = np.flatnonzero(near)
-        if len(idx):
-            idx = idx[np.argsort(-fwd[idx])]
-            hc, hs = np.cos(hd[idx]), np.sin(hd[idx])
-            lx = np.array([1, 1, -1, -1]) * 0.5
-            ly = np.array([1, -1, -1, 1]) * 0.5
-            cx_ = (xy[idx, :1] + ln[idx, None] * lx * hc[:, None]
-                   - wd[idx, None] * ly * hs[:, None])
-            cy_ = (xy[idx, 1:] + ln[idx, None] * lx * hs[:, None]
-                   + wd[idx, None] * ly * hc[:, None])
-            X = np.concatenate([cx_, cx_], 1)
-            Y = np.concatenate([cy_, cy_], 1)
-            Z = np.concatenate([np.zeros_like(cx_), np.repeat(ht[idx, None], 4, 1)], 1)
-            u, v, zc = self._project(X, Y, Z, camx, camy, c, s)
-            ok = zc.min(1) > 0.3
-            pts = _fp(np.stack([u, v], -1))
-            for k in np.flatnonzero(ok):
-                colour = tuple(int(q) for q in col[idx[k]])
-                hull = cv2.convexHull(pts[k])
-                cv2.fillConvexPoly(img, hull, colour, cv2.LINE_AA, SHIFT)
-                top = tuple(int(min(q * 1.25 + 20, 255)) for q in colour)
-                cv2.fillConvexPoly(img, pts[k, 4:], top, cv2.LINE_AA, SHIFT)
-        # traffic lights: pole (drawn now) and head (emissive, drawn after the weather)
-        heads = []
-        lp = scene.light_pole
-        dx, dy = lp[:, 0] - camx, lp[:, 1] - camy
-        fwd = dx * c + dy * s
-        right = dx * s - dy * c
+    def _boxes(self, img: np.ndarray, cam: complex, back: complex, scene: Scene
+               ) -> list[tuple[tuple[int, int], int, tuple[int, int, int]]]:
+        """Actors as projected 3D boxes, far to near (``back`` = conj of the view direction).
+
+        Returns the lamps of the first ``scene.lamps`` actors (emissive, drawn later).
+        """
+        rel = (scene.pos - cam) * back
+        fwd, right = rel.real, -rel.imag
+        idx = np.flatnonzero((fwd > 1.0) & (fwd < self.maxd)
+                             & (np.abs(right) < fwd * self.tan_half + 4.0))
+        lamps: list[tuple[tuple[int, int], int, tuple[int, int, int]]] = []
+        if not len(idx):
+            return lamps
+        idx = idx[np.argsort(-fwd[idx])]
+        f, st, ct = self.f, self.st, self.ct
+        one = 1 << SHIFT
+        rc = (scene.pos[idx, None] + scene.dir[idx, None] * scene.corners[idx] - cam) * back
+        fw = rc.real[:, :, None]  # [k, 4, 1]
+        up = scene.up[idx][:, None, :]  # [k, 1, 2]: bottom, top relative to the camera
+        z = ct * fw - st * up  # [k, 4, 2]
+        inv = f / np.maximum(z, 1e-3)
+        u = self.cx - rc.imag[:, :, None] * inv
+        v = self.cy - (st * fw + ct * up) * inv
+        pts = (np.stack([u, v], -1) * one).astype(np.int32)
+        tops = np.ascontiguousarray(pts[:, :, 1, :])
+        ok = (z.reshape(len(idx), 8).min(1) > 0.3).tolist()
+        colours, sel = scene.colours, idx.tolist()
+        for n, k in enumerate(sel):
+            if not ok[n]:
+                continue
+            body, lid = colours[k]
+            cv2.fillConvexPoly(img, cv2.convexHull(pts[n].reshape(8, 2)), body, cv2.LINE_AA,
+                               SHIFT)
+            cv2.fillConvexPoly(img, tops[n], lid, cv2.LINE_AA, SHIFT)
+            if k < scene.lamps:
+                # seen from behind: red tail lamps at the rear corners, else white head lamps
+                rear = (scene.dir[k] * back).real > 0
+                pair, colour = ((2, 3), TAIL_LAMP) if rear else ((0, 1), HEAD_LAMP)
+                r = max(int(0.15 * inv[n, 0, 0] * one), one // 2)
+                w = 0.55  # lamp height as a fraction of the box
+                for q in pair:
+                    ub, vb, vt = pts[n, q, 0, 0], pts[n, q, 0, 1], pts[n, q, 1, 1]
+                    lamps.append(((int(ub), int(vb + (vt - vb) * w)), r, colour))
+        return lamps
+
+    def _poles(self, img: np.ndarray, cam: complex, back: complex, state: np.ndarray
+               ) -> list[tuple[tuple[int, int], int, tuple[int, int, int]]]:
+        """Draw light poles; return the heads (emissive, drawn after the weather)."""
+        rel = (self.pole - cam) * back
+        fwd, right = rel.real, -rel.imag
         vis = np.flatnonzero((fwd > 2.0) & (fwd < self.maxd) & (np.abs(right) < fwd * 1.5))
-        if len(vis):
-            X = np.repeat(lp[vis, :1], 2, 1)
-            Y = np.repeat(lp[vis, 1:], 2, 1)
-            Z = np.tile(np.array([0.0, 3.4]), (len(vis), 1))
-            u, v, zc = self._project(X, Y, Z, camx, camy, c, s)
-            pts = _fp(np.stack([u, v], -1))
-            facing = np.cos(scene.light_heading[vis]) * c + np.sin(scene.light_heading[vis]) * s
-            for k in range(len(vis)):
-                cv2.line(img, tuple(pts[k, 0]), tuple(pts[k, 1]), (90, 90, 90), 1,
-                         cv2.LINE_AA, SHIFT)
-                r = max(int(0.35 * self.f / zc[k, 1] * (1 << SHIFT)), 1 << SHIFT)
-                if facing[k] > 0.5:
-                    colour = LIGHT_COLOURS[int(scene.light_state[vis[k]])]
-                else:
-                    colour = (45, 45, 45)
-                heads.append((tuple(pts[k, 1]), r, colour))
+        if not len(vis):
+            return []
+        # few lights are in view: plain float arithmetic beats numpy's per-call cost here
+        f, cx, cy, st, ct, mh = self.f, self.cx, self.cy, self.st, self.ct, self.mh
+        one = 1 << SHIFT
+        facing = (self.pole_dir[vis] * back).real.tolist()
+        heads = []
+        for k, fw, rt, lit in zip(vis.tolist(), fwd[vis].tolist(), right[vis].tolist(), facing,
+                                  strict=True):
+            z0, z1 = ct * fw + st * mh, ct * fw - st * (3.4 - mh)
+            u0, u1 = cx + f * rt / z0, cx + f * rt / z1
+            v0 = cy - f * (st * fw - ct * mh) / z0
+            v1 = cy - f * (st * fw + ct * (3.4 - mh)) / z1
+            p1 = (int(u1 * one), int(v1 * one))
+            cv2.line(img, (int(u0 * one), int(v0 * one)), p1, (90, 90, 90), 1, cv2.LINE_AA,
+                     SHIFT)
+            colour = LIGHT_COLOURS[int(state[k])] if lit > 0.5 else (45, 45, 45)
+            heads.append((p1, max(int(0.35 * f / z1 * one), one), colour))
         return heads
 
     def _topdown(self, ego: tuple[float, float, float], scene: Scene, effects) -> np.ndarray:
@@ -291,66 +337,78 @@ class Camera:
                       [-c * k, -s * k, y + c * k * ucen + s * k * vcen],
                       [0.0, 0.0, 1.0]])
         A = (self.M @ A)[:2]
-        img = cv2.warpAffine(self.map.image, A, (self.w, self.h),
-                             flags=cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP,
+        img = cv2.warpAffine(self.map.image, A, (self.w, self.h), flags=self.interp,
                              borderMode=cv2.BORDER_CONSTANT, borderValue=self.border)
+        ego_c, back = complex(x, y), complex(c, -s)
 
-        def to_img(px: np.ndarray, py: np.ndarray) -> np.ndarray:
-            dx, dy = px - x, py - y
-            return _fp(np.stack([ucen + (dx * s - dy * c) / k, vcen - (dx * c + dy * s) / k], -1))
+        def to_img(p: np.ndarray) -> np.ndarray:
+            rel = (p - ego_c) * back
+            return _fp(np.stack([ucen - rel.imag / k, vcen - rel.real / k], -1))
 
-        xy, hd = scene.xy, scene.heading
-        lx = np.array([1, 1, -1, -1]) * 0.5
-        ly = np.array([1, -1, -1, 1]) * 0.5
-        hc, hs = np.cos(hd)[:, None], np.sin(hd)[:, None]
-        ln, wd = scene.length[:, None], scene.width[:, None]
-        X = xy[:, :1] + ln * lx * hc - wd * ly * hs
-        Y = xy[:, 1:] + ln * lx * hs + wd * ly * hc
-        pts = to_img(X, Y)
-        for i in range(len(xy)):
-            cv2.fillConvexPoly(img, pts[i], tuple(int(q) for q in scene.colour[i]),
-                               cv2.LINE_AA, SHIFT)
-        ego_pts = to_img(x + CAR_LENGTH * lx * c - CAR_WIDTH * ly * s,
-                         y + CAR_LENGTH * lx * s + CAR_WIDTH * ly * c)
+        pts = to_img(scene.pos[:, None] + scene.dir[:, None] * scene.corners)
+        for i in range(len(pts)):
+            cv2.fillConvexPoly(img, pts[i], scene.colours[i][0], cv2.LINE_AA, SHIFT)
+        ego_pts = to_img(ego_c + complex(c, s) * (CAR_LENGTH * LX + 1j * CAR_WIDTH * LY))
         cv2.fillConvexPoly(img, ego_pts, (255, 255, 255), cv2.LINE_AA, SHIFT)
         img = effects.apply(img)
-        mid = scene.light_pole
-        lp = to_img(mid[:, 0], mid[:, 1])
-        for i in range(len(mid)):
-            cv2.circle(img, tuple(lp[i]), 3 << SHIFT, LIGHT_COLOURS[int(scene.light_state[i])],
-                       -1, cv2.LINE_AA, SHIFT)
+        lp = to_img(self.pole).tolist()
+        st = scene.light_state.tolist()
+        for i in range(len(lp)):
+            cv2.circle(img, lp[i], 3 << SHIFT, LIGHT_COLOURS[st[i]], -1, cv2.LINE_AA, SHIFT)
         return effects.finish(img, effects.k)
+
+
+LX = np.array([1, 1, -1, -1]) * 0.5  # footprint corners, along the heading
+LY = np.array([1, -1, -1, 1]) * 0.5  # and to the left of it
 
 
 @dataclass
 class Scene:
-    """What the camera draws besides the map (all arrays share the actor axis ``M``).
+    """What the camera draws besides the map; positions are complex ``x + iy`` [m].
 
-    ``xy`` ``[M, 2]`` [m], ``heading`` ``[M]`` [rad], ``length``/``width``/``height`` ``[M]``
-    [m], ``colour`` ``[M, 3]`` RGB; lights: ``light_pole`` ``[K, 2]`` [m], ``light_heading``
-    ``[K]`` [rad], ``light_state`` ``[K]`` int.
+    Parameters
+    ----------
+    pos, dir : numpy.ndarray
+        ``[M]`` complex centres [m] and unit heading directions of the actors.
+    corners : numpy.ndarray
+        ``[M, 4]`` complex footprint corners in the actor frame [m] (static).
+    up : numpy.ndarray
+        ``[M, 2]`` heights of the box bottom and top relative to the camera [m].
+    colours : list[tuple[tuple[int, int, int], tuple[int, int, int]]]
+        Per actor, RGB of the sides and of the top.
+    light_state : numpy.ndarray
+        ``[K]`` int light states (index into ``LIGHT_COLOURS``).
+    lamps : int
+        The first ``lamps`` actors show head/tail lamps (NPC vehicles at night).
     """
 
-    xy: np.ndarray
-    heading: np.ndarray
-    length: np.ndarray
-    width: np.ndarray
-    height: np.ndarray
-    colour: np.ndarray
-    light_pole: np.ndarray
-    light_heading: np.ndarray
+    pos: np.ndarray
+    dir: np.ndarray
+    corners: np.ndarray
+    up: np.ndarray
+    colours: list[tuple[tuple[int, int, int], tuple[int, int, int]]]
     light_state: np.ndarray
+    lamps: int = 0
 
 
-def actor_sizes(n_vehicles: int, n_peds: int, n_parked: int) -> tuple[np.ndarray, ...]:
-    """Footprint length, width and height ``[M]`` [m] for vehicles, pedestrians, parked cars."""
+def actor_shapes(n_vehicles: int, n_peds: int, n_parked: int, vehicle_colour: np.ndarray
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, list]:
+    """Static per-actor drawing data for vehicles, then pedestrians, then parked cars.
+
+    Returns length, width, height ``[M]`` [m], footprint corners ``[M, 4]`` complex [m]
+    and the side/top colours (see :class:`Scene`).
+    """
     length = np.concatenate([np.full(n_vehicles, CAR_LENGTH), np.full(n_peds, PED_SIZE),
                              np.full(n_parked, CAR_LENGTH)])
     width = np.concatenate([np.full(n_vehicles, CAR_WIDTH), np.full(n_peds, PED_SIZE),
                             np.full(n_parked, CAR_WIDTH)])
     height = np.concatenate([np.full(n_vehicles, 1.5), np.full(n_peds, 1.75),
                              np.full(n_parked, 1.5)])
-    return length, width, height
+    corners = length[:, None] * LX + 1j * width[:, None] * LY
+    sides = [tuple(int(q) for q in CAR_COLOURS[k]) for k in vehicle_colour]
+    sides += [PED_COLOUR] * n_peds + [PARKED_COLOUR] * n_parked
+    colours = [(c, tuple(min(int(q * 1.25 + 20), 255) for q in c)) for c in sides]
+    return length, width, height, corners, colours
 
 
 def route_map(name: str, points: np.ndarray, ppm: float = 4.0) -> np.ndarray:

@@ -91,6 +91,19 @@ class PrivilegedState:
         [m].
     speed_limit : float
         [m/s].
+    actor_position, actor_velocity : numpy.ndarray | None
+        ``[M, 2]`` float64, the same as ``actors[i].position`` / ``.velocity``, stacked in
+        the order of ``actors`` (for vectorised consumers) [m], [m/s].
+    actor_heading : numpy.ndarray | None
+        ``[M]`` float64 [rad].
+    actor_size : numpy.ndarray | None
+        ``[M, 2]`` float64 length and width [m].
+    actor_kind : numpy.ndarray | None
+        ``[M]`` int8: 0 vehicle, 1 pedestrian, 2 parked (see ``ACTOR_KINDS``).
+    junction : bool
+        Whether the ego is inside a junction its route crosses.
+    target_index : int
+        Index into ``route.points`` of the target point in the measurements.
     """
 
     slot: int
@@ -103,3 +116,13 @@ class PrivilegedState:
     actors: list[ActorState] = field(default_factory=list)
     lane_width: float = 3.5
     speed_limit: float = 8.0
+    actor_position: np.ndarray | None = None
+    actor_velocity: np.ndarray | None = None
+    actor_heading: np.ndarray | None = None
+    actor_size: np.ndarray | None = None
+    actor_kind: np.ndarray | None = None
+    junction: bool = False
+    target_index: int = 0
+
+
+ACTOR_KINDS = ("vehicle", "pedestrian", "parked")  # ``actor_kind`` codes

@@ -33,6 +33,8 @@ class RoutePlan:
     coarse : numpy.ndarray
         ``[K]`` indices of the coarse route nodes (junction entries and exits and every
         <= 30 m on lanes, then the goal): the target point is the next of them.
+    coarse_s : numpy.ndarray
+        ``[K]`` their arc lengths [m].
     lights : list[tuple[float, int]]
         ``(arc length of the stop line [m], light id)`` in route order.
     junctions : numpy.ndarray
@@ -44,6 +46,7 @@ class RoutePlan:
     route: Route
     s: np.ndarray
     coarse: np.ndarray
+    coarse_s: np.ndarray
     lights: list[tuple[float, int]]
     junctions: np.ndarray
     paths: list[int]
@@ -143,7 +146,8 @@ def _build(town: Town, paths: list[int], s0: float, s1: float) -> RoutePlan:
                 lights.append((float(acc), lid))
         acc += town.paths.length[p]
     route = Route(points=pts, commands=command.astype(np.int8))
-    return RoutePlan(route, s, np.array(sorted(set(coarse))), lights,
+    coarse = np.array(sorted(set(coarse)))
+    return RoutePlan(route, s, coarse, s[coarse], lights,
                      np.array(junctions, float).reshape(-1, 3), list(paths))
 
 

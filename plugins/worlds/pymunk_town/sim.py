@@ -57,6 +57,7 @@ class Traffic:
 
     IDM_A, IDM_B, IDM_S0, IDM_T = 2.0, 3.0, 2.5, 1.2  # [m/s^2], [m/s^2], [m], [s]
     LOOKAHEAD = 40.0  # [m]
+    DECIDE_EVERY = 2  # [slots] NPC reaction period (0.1 s), positions still move every slot
 
     def __init__(self, town: Town, p: TrafficParams, rng: np.random.Generator,
                  ego_xy: np.ndarray) -> None:
@@ -65,6 +66,9 @@ class Traffic:
         self.period = p.green + p.yellow + p.all_red
         self.cycle = town.light_nphases * self.period
         self.light_offset = rng.uniform(0.0, 1.0, n_nodes)[town.light_node] * self.cycle
+        self._idm_k = 1.0 / (2 * math.sqrt(self.IDM_A * self.IDM_B))
+        self._next_change = -np.inf
+        self._tick = 0
         self._spawn_parked(rng)
         self._spawn_vehicles(rng, ego_xy)
         self._spawn_pedestrians(rng)
@@ -87,157 +91,220 @@ class Traffic:
         e = np.array([q[0] for q in placed], int)
         side = np.array([q[1] for q in placed], float)
         s = np.array([q[2] for q in placed], float)
-        xy, h = roads.sample(e, s)
-        self.parked_xy = xy + np.stack([np.sin(h), -np.cos(h)], 1) * (side * PARK_OFFSET)[:, None]
-        self.parked_heading = np.where(side > 0, h, h + np.pi)
+        c, d = roads.csample(e, s)
+        self.parked_pos = c - 1j * d * side * PARK_OFFSET
+        self.parked_dir = d * side
+        self.parked_xy = _xy(self.parked_pos)
+        self.parked_heading = np.angle(self.parked_dir)
 
     def _spawn_vehicles(self, rng: np.random.Generator, ego_xy: np.ndarray) -> None:
         paths = self.town.paths
         nl = self.town.n_lanes
         w = paths.length[:nl] / paths.length[:nl].sum()
+        ego = complex(ego_xy[0], ego_xy[1])
         path, s, pts = [], [], []
         for _ in range(self.p.n_vehicles * 30):
             if len(path) >= self.p.n_vehicles:
                 break
             lane = int(rng.choice(nl, p=w))
             si = float(rng.uniform(3.0, max(paths.length[lane] - 3.0, 3.0)))
-            xy, _ = paths.sample(np.array([lane]), np.array([si]))
-            if np.linalg.norm(xy[0] - ego_xy) < 20.0:
-                continue
-            if pts and np.min(np.linalg.norm(np.array(pts) - xy[0], axis=1)) < 12.0:
+            pos, _ = paths.csample(np.array([lane]), np.array([si]))
+            if abs(pos[0] - ego) < 20.0 or (pts and np.min(np.abs(np.array(pts) - pos[0])) < 12.0):
                 continue
             path.append(lane)
             s.append(si)
-            pts.append(xy[0])
+            pts.append(pos[0])
         self.v_path = np.array(path, int)
         self.v_s = np.array(s, float)
-        n = len(path)
+        n = self.nv = len(path)
         self.v_speed = np.zeros(n)
         self.v_desired = self.p.speed_limit * rng.uniform(0.7, 1.0, n)
-        self.v_xy, self.v_heading = paths.sample(self.v_path, self.v_s)
+        self.v_pos, self.v_dir = paths.csample(self.v_path, self.v_s)
         self.v_colour = rng.integers(0, 8, n)
+        self._acc = np.zeros(n)
+        self._rows = np.arange(n)
+        self._path_changed()
+
+    def _path_changed(self) -> None:
+        """Refresh the per-NPC copies of their paths' attributes."""
+        paths, p = self.town.paths, self.v_path
+        self.v_len = paths.length[p]
+        self.v_off = paths.offset[p]
+        self.v_smax = paths.s_max[p]
+        self.v_light = self.town.lane_light[p]
+        self.v_cap = np.minimum(self.v_desired, self.town.speed_cap[p])
 
     def _spawn_pedestrians(self, rng: np.random.Generator) -> None:
         roads = self.town.roads
-        n = self.p.n_pedestrians
+        n = self.np_ = self.p.n_pedestrians
         w = roads.length / roads.length.sum()
         self.p_edge = rng.choice(roads.count, n, p=w)
-        self.p_s = rng.uniform(1.0, np.maximum(roads.length[self.p_edge] - 1.0, 1.0))
+        self.p_len = roads.length[self.p_edge]
+        self.p_off, self.p_smax = roads.offset[self.p_edge], roads.s_max[self.p_edge]
+        self.p_s = rng.uniform(1.0, np.maximum(self.p_len - 1.0, 1.0))
         self.p_d = rng.choice([-PED_OFFSET, PED_OFFSET], n)
         self.p_target = self.p_d.copy()
         self.p_dir = rng.choice([-1.0, 1.0], n)
         self.p_cross = np.zeros(n, bool)
         self.p_speed = rng.uniform(1.0, 1.6, n)
-        self.p_xy, self.p_heading = self._ped_pose()
-        self.p_vel = np.zeros((n, 2))
+        self.p_pos, self.p_face = self._ped_pose()
+        self.p_cvel = np.zeros(n, complex)
+        # static per-leader constants of the NPC leader search: NPCs, the ego, pedestrians
+        nv = self.nv
+        self._half_len = np.concatenate([np.full(nv + 1, CAR_LENGTH / 2),
+                                         np.full(n, PED_SIZE / 2)]) + CAR_LENGTH / 2
+        self._reach = np.concatenate([np.full(nv + 1, 1.0 + CAR_WIDTH / 2), np.full(n, 2.0)])
+
+    # ------------------------------------------------------------------ views
+    @property
+    def v_xy(self) -> np.ndarray:
+        """``[N, 2]`` NPC vehicle positions [m]."""
+        return _xy(self.v_pos)
+
+    @property
+    def v_heading(self) -> np.ndarray:
+        """``[N]`` NPC headings [rad]."""
+        return np.angle(self.v_dir)
+
+    @property
+    def p_xy(self) -> np.ndarray:
+        """``[P, 2]`` pedestrian positions [m]."""
+        return _xy(self.p_pos)
+
+    @property
+    def p_heading(self) -> np.ndarray:
+        """``[P]`` pedestrian headings [rad]."""
+        return np.angle(self.p_face)
+
+    @property
+    def p_vel(self) -> np.ndarray:
+        """``[P, 2]`` pedestrian velocities [m/s]."""
+        return _xy(self.p_cvel)
 
     # ------------------------------------------------------------------ state
     def lights(self, t: float) -> tuple[np.ndarray, np.ndarray]:
-        """Light states ``[K]`` int (GREEN/YELLOW/RED) and seconds to the next change ``[K]``."""
-        p = self.p
-        local = (t + self.light_offset - self.town.light_phase * self.period) % self.cycle
-        state = np.where(local < p.green, GREEN, np.where(local < p.green + p.yellow, YELLOW, RED))
-        ttc = np.where(state == GREEN, p.green - local,
-                       np.where(state == YELLOW, p.green + p.yellow - local, self.cycle - local))
-        return state, ttc
+        """Light states ``[K]`` int (GREEN/YELLOW/RED) and seconds to the next change ``[K]``.
+
+        States are recomputed only when some light changes (they are piecewise constant).
+        """
+        if t + 1e-9 >= self._next_change:
+            p = self.p
+            local = (t + self.light_offset - self.town.light_phase * self.period) % self.cycle
+            state = np.where(local < p.green, GREEN,
+                             np.where(local < p.green + p.yellow, YELLOW, RED))
+            ttc = np.where(state == GREEN, p.green - local,
+                           np.where(state == YELLOW, p.green + p.yellow - local,
+                                    self.cycle - local))
+            self._state = state
+            self._state_ext = np.append(state, GREEN)  # index -1: a lane without a light
+            self._change_at = t + ttc
+            self._next_change = float(self._change_at.min()) if len(ttc) else np.inf
+        return self._state, self._change_at - t
+
+    def invalidate_lights(self) -> None:
+        """Recompute light states at the next call (after changing ``light_offset``)."""
+        self._next_change = -np.inf
 
     def _ped_pose(self) -> tuple[np.ndarray, np.ndarray]:
-        c, h = self.town.roads.sample(self.p_edge, self.p_s)
-        xy = c + np.stack([np.sin(h), -np.cos(h)], 1) * self.p_d[:, None]
-        heading = np.where(self.p_dir > 0, h, h + np.pi)
-        crossing = np.where(self.p_target > self.p_d, h - np.pi / 2, h + np.pi / 2)
-        return xy, np.where(self.p_cross, crossing, heading)
+        c, d = self.town.roads.csample_at(self.p_off, self.p_smax, self.p_s)
+        right = -1j * d
+        if self.p_cross.any():
+            face = np.where(self.p_cross, right * np.sign(self.p_target - self.p_d),
+                            d * self.p_dir)
+        else:
+            face = d * self.p_dir
+        return c + right * self.p_d, face
 
-    def step(self, dt: float, light_state: np.ndarray, ego_xy: np.ndarray, ego_vel: np.ndarray,
-             ego_heading: float) -> None:
-        """Advance every actor by ``dt`` [s] given the lights and the ego state."""
-        self._step_vehicles(dt, light_state, ego_xy, ego_vel, ego_heading)
-        self._step_pedestrians(dt, ego_xy)
+    def step(self, dt: float, ego_pos: complex, ego_vel: complex, ego_dir: complex) -> None:
+        """Advance every actor by ``dt`` [s] given the ego state (complex ``x + iy``)."""
+        self._step_vehicles(dt, ego_pos, ego_vel)
+        self._step_pedestrians(dt, ego_pos)
 
-    def _step_vehicles(self, dt: float, light_state: np.ndarray, ego_xy: np.ndarray,
-                       ego_vel: np.ndarray, ego_heading: float) -> None:
-        n = len(self.v_s)
+    def _step_vehicles(self, dt: float, ego_pos: complex, ego_vel: complex) -> None:
+        n = self.nv
         if n == 0:
             return
         town, paths = self.town, self.town.paths
-        hd = self.v_heading
-        c, s = np.cos(hd), np.sin(hd)
-        # leaders: every NPC, the ego and the pedestrians, in each NPC's frame
-        ox = np.concatenate([self.v_xy[:, 0], ego_xy[:1], self.p_xy[:, 0]])
-        oy = np.concatenate([self.v_xy[:, 1], ego_xy[1:], self.p_xy[:, 1]])
-        ovx = np.concatenate([self.v_speed * c, ego_vel[:1], self.p_vel[:, 0]])
-        ovy = np.concatenate([self.v_speed * s, ego_vel[1:], self.p_vel[:, 1]])
-        npd = len(self.p_s)
-        half_len = np.concatenate([np.full(n + 1, CAR_LENGTH / 2), np.full(npd, PED_SIZE / 2)])
-        reach = np.concatenate([np.full(n + 1, 1.0 + CAR_WIDTH / 2), np.full(npd, 2.0)])
-        rx = ox[None, :] - self.v_xy[:, :1]
-        ry = oy[None, :] - self.v_xy[:, 1:]
-        fwd = rx * c[:, None] + ry * s[:, None]
-        lat = -rx * s[:, None] + ry * c[:, None]
-        ahead = (fwd > 0.1) & (fwd < self.LOOKAHEAD) & (np.abs(lat) < reach[None, :])
-        # NPCs ignore NPCs crossing or coming the other way (lights keep those apart)
-        ego_c, ego_s = math.cos(ego_heading), math.sin(ego_heading)
-        oc = np.concatenate([c, [ego_c]])
-        osn = np.concatenate([s, [ego_s]])
-        same = (c[:, None] * oc[None, :] + s[:, None] * osn[None, :]) > 0.3
-        same[:, n] = True
-        ahead[:, : n + 1] &= same
-        gap = np.where(ahead, fwd - half_len[None, :] - CAR_LENGTH / 2, np.inf)
-        j = np.argmin(gap, axis=1)
-        rows = np.arange(n)
-        g = gap[rows, j]
-        v_lead = ovx[j] * c + ovy[j] * s
-        # stop lines of red, and of yellow lights the NPC can still stop for
-        lid = town.lane_light[self.v_path]
-        st = np.where(lid >= 0, light_state[np.maximum(lid, 0)], GREEN)
-        to_line = paths.length[self.v_path] - self.v_s - CAR_LENGTH / 2 - 0.5
-        v = self.v_speed
-        stop = (st == RED) | ((st == YELLOW) & (to_line > v * v / (2 * 4.0)))
-        line_gap = np.where(stop & (to_line > -1.0), np.maximum(to_line, 0.01), np.inf)
-        use_line = line_gap < g
-        g = np.where(use_line, line_gap, g)
-        v_lead = np.where(use_line, 0.0, v_lead)
-        # IDM
-        v0 = np.minimum(self.v_desired, town.speed_cap[self.v_path])
-        s_star = self.IDM_S0 + np.maximum(
-            0.0, v * self.IDM_T + v * (v - v_lead) / (2 * math.sqrt(self.IDM_A * self.IDM_B)))
-        acc = self.IDM_A * (1 - (v / v0) ** 4 - (s_star / np.maximum(g, 0.01)) ** 2)
-        v = np.maximum(v + np.clip(acc, -9.0, self.IDM_A) * dt, 0.0)
+        self._tick += 1
+        if self._tick % self.DECIDE_EVERY == 1 or self.DECIDE_EVERY == 1:
+            self._acc = self._decide(ego_pos, ego_vel)
+        v = np.maximum(self.v_speed + self._acc * dt, 0.0)
         self.v_speed = v
         self.v_s = self.v_s + v * dt
-        over = np.flatnonzero(self.v_s > paths.length[self.v_path])
-        for i in over:
-            while self.v_s[i] > paths.length[self.v_path[i]]:
-                self.v_s[i] -= paths.length[self.v_path[i]]
-                options = town.next[self.v_path[i]]
-                self.v_path[i] = options[int(self.rng.integers(len(options)))]
-        self.v_xy, self.v_heading = paths.sample(self.v_path, self.v_s)
+        over = self.v_s > self.v_len
+        if over.any():
+            for i in np.flatnonzero(over):
+                while self.v_s[i] > paths.length[self.v_path[i]]:
+                    self.v_s[i] -= paths.length[self.v_path[i]]
+                    options = town.next[self.v_path[i]]
+                    self.v_path[i] = options[int(self.rng.integers(len(options)))]
+            self._path_changed()
+        self.v_pos, self.v_dir = paths.csample_at(self.v_off, self.v_smax, self.v_s)
 
-    def _step_pedestrians(self, dt: float, ego_xy: np.ndarray) -> None:
-        if len(self.p_s) == 0:
+    def _decide(self, ego_pos: complex, ego_vel: complex) -> np.ndarray:
+        """IDM accelerations ``[N]`` [m/s^2] from the leaders and stop lines of now."""
+        n = self.nv
+        pos, dirn = self.v_pos, self.v_dir
+        back = dirn.conj()
+        # leaders: every NPC, the ego and the pedestrians on the road, in each NPC's frame
+        on_road = np.flatnonzero(self.p_cross)
+        others = np.concatenate([pos, [ego_pos], self.p_pos[on_road]])
+        m = len(others)
+        rel = (others[None, :] - pos[:, None]) * back[:, None]
+        fwd = rel.real
+        ahead = (fwd > 0.1) & (fwd < self.LOOKAHEAD) & (np.abs(rel.imag) < self._reach[:m])
+        # NPCs ignore NPCs crossing or coming the other way (the lights keep those apart)
+        ahead[:, :n] &= (dirn[None, :] * back[:, None]).real > 0.3
+        gap = np.where(ahead, fwd - self._half_len[:m], np.inf)
+        j = gap.argmin(1)
+        g = gap[self._rows, j]
+        ovel = np.concatenate([self.v_speed * dirn, [ego_vel], self.p_cvel[on_road]])
+        v_lead = (ovel[j] * back).real
+        # stop lines of red lights, and of yellow ones the NPC can still stop for
+        v = self.v_speed
+        st = self._state_ext[self.v_light]
+        to_line = self.v_len - self.v_s - (CAR_LENGTH / 2 + 0.5)
+        stop = (st == RED) | ((st == YELLOW) & (to_line > v * v * 0.125))
+        line = np.where(stop & (to_line > -1.0), np.maximum(to_line, 0.01), np.inf)
+        use_line = line < g
+        g = np.minimum(g, line)
+        v_lead[use_line] = 0.0
+        # intelligent driver model
+        v0 = self.v_cap
+        s_star = self.IDM_S0 + np.maximum(0.0, v * self.IDM_T + v * (v - v_lead) * self._idm_k)
+        acc = self.IDM_A * (1 - (v / v0) ** 4 - (s_star / np.maximum(g, 0.01)) ** 2)
+        return np.clip(acc, -9.0, self.IDM_A)
+
+    def _step_pedestrians(self, dt: float, ego_pos: complex) -> None:
+        if self.np_ == 0:
             return
-        length = self.town.roads.length[self.p_edge]
         walking = ~self.p_cross
-        self.p_s = self.p_s + np.where(walking, self.p_dir * self.p_speed * dt, 0.0)
-        turn = walking & ((self.p_s < 1.0) | (self.p_s > length - 1.0))
-        self.p_dir = np.where(turn, -self.p_dir, self.p_dir)
-        self.p_s = np.clip(self.p_s, 1.0, np.maximum(length - 1.0, 1.0))
+        s = self.p_s + walking * self.p_dir * self.p_speed * dt
+        turn = walking & ((s < 1.0) | (s > self.p_len - 1.0))
+        if turn.any():
+            self.p_dir[turn] *= -1.0
+            s = np.clip(s, 1.0, np.maximum(self.p_len - 1.0, 1.0))
+        self.p_s = s
         # start crossing only mid-block and with no vehicle close to where they step out
-        start = walking & (self.rng.random(len(self.p_s)) < self.p.cross_rate * dt)
-        start &= (self.p_s > 5.0) & (self.p_s < length - 5.0)
-        for i in np.flatnonzero(start):
-            vx = np.concatenate([self.v_xy[:, 0], ego_xy[:1]]) - self.p_xy[i, 0]
-            vy = np.concatenate([self.v_xy[:, 1], ego_xy[1:]]) - self.p_xy[i, 1]
-            if np.min(vx * vx + vy * vy) > self.p.ped_clearance**2:
-                self.p_cross[i] = True
-                self.p_target[i] = -self.p_d[i]
-        crossing = self.p_cross
-        step = np.clip(self.p_target - self.p_d, -self.p_speed * dt, self.p_speed * dt)
-        self.p_d = self.p_d + np.where(crossing, step, 0.0)
-        self.p_cross = crossing & (np.abs(self.p_target - self.p_d) > 1e-6)
-        old = self.p_xy
-        self.p_xy, self.p_heading = self._ped_pose()
-        self.p_vel = (self.p_xy - old) / dt
+        start = self.rng.random(self.np_) < self.p.cross_rate * dt
+        if start.any():
+            start &= walking & (s > 5.0) & (s < self.p_len - 5.0)
+            cars = np.append(self.v_pos, ego_pos)
+            for i in np.flatnonzero(start):
+                if np.min(np.abs(cars - self.p_pos[i])) > self.p.ped_clearance:
+                    self.p_cross[i] = True
+                    self.p_target[i] = -self.p_d[i]
+        if self.p_cross.any():
+            step = np.clip(self.p_target - self.p_d, -self.p_speed * dt, self.p_speed * dt)
+            self.p_d = self.p_d + self.p_cross * step
+            self.p_cross &= np.abs(self.p_target - self.p_d) > 1e-6
+        old = self.p_pos
+        self.p_pos, self.p_face = self._ped_pose()
+        self.p_cvel = (self.p_pos - old) / dt
+
+
+def _xy(c: np.ndarray) -> np.ndarray:
+    return np.stack([c.real, c.imag], axis=1)
 
 
 # ---------------------------------------------------------------------- geometry tests

@@ -174,7 +174,12 @@ class PathSet:
 
     def csample(self, p: np.ndarray, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Like :meth:`sample` for ``s >= 0``, as complex ``x + iy`` points and unit directions."""
-        g = self.offset[p] + np.minimum(s, self.s_max[p])
+        return self.csample_at(self.offset[p], self.s_max[p], s)
+
+    def csample_at(self, offset: np.ndarray, s_max: np.ndarray, s: np.ndarray
+                   ) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`csample` with ``offset[p]`` and ``s_max[p]`` looked up by the caller."""
+        g = offset + np.minimum(s, s_max)
         i = np.searchsorted(self.gs, g, side="right") - 1
         return self.cxy[i] + (g - self.gs[i]) * self.cdir[i], self.cdir[i]
 

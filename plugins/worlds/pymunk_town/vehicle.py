@@ -4,9 +4,9 @@ Every physics sub-step the model turns the CARLA-style control into a velocity c
 and lets pymunk integrate the pose and resolve contacts (parked cars are static pymunk
 boxes, so the ego physically stops against them):
 
-* longitudinal: rear-wheel traction ``throttle * min(F_max, P_max / u)``, aerodynamic drag
-  ``0.5 rho C_d A u^2``, rolling resistance, brake deceleration ``brake * a_brake``;
-  the resistive terms never reverse the car (no reverse gear);
+* longitudinal: rear-wheel traction ``throttle * min(F_max, P_max / u, mu N_rear)``,
+  aerodynamic drag ``0.5 rho C_d A u^2``, rolling resistance, brake deceleration
+  ``min(brake * a_brake, mu g)``; the resistive terms never reverse the car (no reverse);
 * lateral: per axle, the impulse that would cancel the axle's sideways slip (the
   kinematic bicycle limit), clipped to the friction limit ``mu * N * dt``: below the grip
   limit the car follows the bicycle model, above it the axle slides.
@@ -89,6 +89,8 @@ class EgoVehicle:
         det = k11 * k22 - k12 * k12
         h = dt / substeps
         jmax = self.mu * m * G * 0.5 * h  # [N s] per axle
+        traction = throttle * min(p.max_force, self.mu * m * G * 0.5)
+        decel = min(brake * p.brake_decel, self.mu * G) + p.rolling * G
         for _ in range(substeps):
             a = body.angle
             c, s = math.cos(a), math.sin(a)
@@ -97,10 +99,9 @@ class EgoVehicle:
             u = vx * c + vy * s
             v = -vx * s + vy * c
             # longitudinal
-            au = abs(u)
-            traction = throttle * min(p.max_force, p.max_power / max(au, 1e-3))
-            u += traction * h / m
-            resist = (brake * p.brake_decel + p.rolling * G) * h + p.drag * u * u * h / m
+            force = min(traction, throttle * p.max_power / max(abs(u), 1e-3))
+            u += force * h / m
+            resist = decel * h + p.drag * u * u * h / m
             u = math.copysign(max(abs(u) - resist, 0.0), u)
             # lateral tyre impulses (front along the wheel's lateral axis, rear along the body's)
             vf = -u * sd + (v + w * lf) * cd

@@ -127,11 +127,14 @@ class WeatherEffects:
                 cv2.line(layer, (int(a), int(b)), (int(a - 0.25 * c), int(b + c)),
                          (int(d), int(d), int(d + 10)), 1)
             self.rain.append(layer)
+        # noise frames with a rain layer folded into their positive part: two ops per frame
         self.noise = []
-        for _ in range(BANK if spec.noise > 0 else 0):
+        for k in range(BANK if spec.noise > 0 or self.rain else 0):
             n = rng.normal(0.0, spec.noise, (height, width, 3))
-            self.noise.append((np.clip(n, 0, 255).astype(np.uint8),
-                               np.clip(-n, 0, 255).astype(np.uint8)))
+            pos = np.clip(n, 0, 255).astype(np.uint8)
+            if self.rain:
+                pos = cv2.add(pos, self.rain[k])
+            self.noise.append((pos, np.clip(-n, 0, 255).astype(np.uint8)))
 
     def apply(self, img: np.ndarray) -> np.ndarray:
         """Tint and darken, in place, the ground rows of ``img`` ``[H, W, 3]`` uint8.
@@ -147,8 +150,6 @@ class WeatherEffects:
 
     def finish(self, img: np.ndarray, k: int) -> np.ndarray:
         """Rain and sensor noise, using bank entry ``k``."""
-        if self.rain:
-            img = cv2.add(img, self.rain[k % len(self.rain)])
         if self.noise:
             pos, neg = self.noise[k % len(self.noise)]
             img = cv2.subtract(cv2.add(img, pos), neg)
