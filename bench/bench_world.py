@@ -11,8 +11,8 @@ rendering, privileged-state building and the driver. The driver is the
 
 Episodes are cut at 500 slots and cycle through the weathers (``--weather all``) and routes.
 
-``--docs`` also writes the camera samples (one per weather, upscaled 3x) and a town
-map with a route to ``docs/camera/``.
+``--docs`` also writes the camera in every weather (96x256 upscaled 3x, one moment of
+one episode, as a 2x2 montage ``weathers.png``) and a town map with a route to ``docs/camera/``.
 """
 
 from __future__ import annotations
@@ -158,6 +158,7 @@ def write_docs(town: str) -> None:
     world = PymunkTown(PymunkTownConfig(name="pymunk_town"))
     _, reset, act = make_driver()
     slots = None
+    tiles = []
     for weather in world.weathers():
         obs, info = world.reset(5, {"town": town, "route": 1, "weather": weather})
         reset(info["route"])
@@ -167,7 +168,11 @@ def write_docs(town: str) -> None:
             k += 1
         slots = k  # every weather shows the same moment of the same episode
         big = cv2.resize(obs.image, None, fx=3, fy=3, interpolation=cv2.INTER_NEAREST)
-        cv2.imwrite(str(DOCS / f"{weather}.png"), cv2.cvtColor(big, cv2.COLOR_RGB2BGR))
+        cv2.putText(big, weather, (8, 22), cv2.FONT_HERSHEY_SIMPLEX, 0.6, (255, 255, 255), 2)
+        tiles.append(big)
+    rows = [np.hstack(tiles[i : i + 2]) for i in range(0, len(tiles), 2)]
+    montage = np.vstack(rows)
+    cv2.imwrite(str(DOCS / "weathers.png"), cv2.cvtColor(montage, cv2.COLOR_RGB2BGR))
     plan = world.route_plan(town, 1)
     img = cam.route_map(town, plan.route.points, ppm=2.0)
     cv2.imwrite(str(DOCS / f"map_{town}_route1.png"), cv2.cvtColor(img, cv2.COLOR_RGB2BGR))
