@@ -121,3 +121,16 @@ def test_submitit_launcher_runs_the_sweep(tmp_path) -> None:
 def test_debug_shows_the_traceback(tmp_path) -> None:
     with pytest.raises(ValueError, match="unknown weather"):
         main(["--debug", "run", *BASE, "eval.weathers=[fog]", f"hydra.run.dir={tmp_path}"])
+
+
+def test_real_world_run_is_reproducible_across_launchers(tmp_path) -> None:
+    short = ["eval.towns=[test_town05]", "eval.routes=[0]", "eval.repetitions=1",
+             "progress=false"]
+    weathers = "eval.weathers=[ClearNoon],[HardRainNight]"
+    assert main(["run", "-m", *short, weathers, f"hydra.sweep.dir={tmp_path / 'basic'}"]) == 0
+    assert main(["run", "-m", *short, weathers, "hydra/launcher=joblib",
+                 "hydra.launcher.n_jobs=2", f"hydra.sweep.dir={tmp_path / 'joblib'}"]) == 0
+    basic, joblib = records(tmp_path / "basic"), records(tmp_path / "joblib")
+    assert [strip(r["episodes"]) for r in basic] == [strip(r["episodes"]) for r in joblib]
+    assert basic[0]["episodes"][0]["slots"] > 100
+    assert basic[0]["episodes"][0]["seed"] != basic[1]["episodes"][0]["seed"]
