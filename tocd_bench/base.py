@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import abc
 from dataclasses import dataclass, field
+from collections.abc import Callable
 from typing import Any, ClassVar, Literal
 
 import numpy as np
@@ -300,6 +301,15 @@ class Codec(Plugin):
 
     payload: ClassVar[Literal["bytes", "symbols"]] = "bytes"
     delivers: ClassVar[Literal["image", "latent"]] = "image"
+    symbols_for: Callable[[int], int] | None = None
+
+    def bind_link(self, symbols_for: Callable[[int], int]) -> None:
+        """Told by the loop, for byte codecs: channel uses [complex symbols] for n bytes.
+
+        Rate control (``target_ratio`` = l_z / l_x) needs it to turn a symbol budget
+        into a byte budget under the link's code and modulation.
+        """
+        self.symbols_for = symbols_for
 
     @abc.abstractmethod
     def encode(self, image: np.ndarray) -> Payload:

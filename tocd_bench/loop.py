@@ -124,6 +124,8 @@ class ClosedLoop:
             if not isinstance(value, int) or value < 0:
                 raise ValueError(f"delay.{key} must be a whole number of slots >= 0, got {value!r}")
         check_pairing(codec, agent, names["codec"], names["agent"])
+        if codec.payload == "bytes":
+            codec.bind_link(link.symbols_for)
         self.world, self.codec, self.channel, self.agent = world, codec, channel, agent
         self.names, self.link, self.delay = names, link, delay
         self.failure_policy, self.score_cfg = failure_policy, score

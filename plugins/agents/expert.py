@@ -72,9 +72,9 @@ class ExpertConfig(PluginConfig):
     gap_gain: float = 0.5  # [1/s] speed reduction per metre of gap deficit
     pedestrian_margin: float = 3.0  # [m] front bumper to a pedestrian's path when stopped
     lateral_margin: float = 0.4  # [m] clearance added to the half widths for "in path"
-    prediction_time: float = 4.0  # [s] how far ahead pedestrians' motion is extrapolated
+    prediction_time: float = 6.0  # [s] how far ahead pedestrians' motion is extrapolated
     vehicle_prediction_time: float = 2.0  # [s] the same for vehicles (lanes curve)
-    prediction_steps: int = 9  # [-] samples of [0, prediction_time], including t = 0
+    prediction_steps: int = 13  # [-] samples of [0, prediction_time], including t = 0
     clear_time: float = 0.5  # [s] margin between the ego and a crossing actor, before or after
     commit_decel: float = 5.0  # [m/s^2] harder braking than this to yield means "pass instead"
     # longitudinal PID on speed error [m/s]
@@ -116,6 +116,19 @@ class ExpertPlan:
     speeds: np.ndarray
     target_speed: float
     reason: str
+
+
+@dataclass
+class _Crossing:
+    """An actor predicted to cross the path ahead (arc lengths of the ego centre [m])."""
+
+    stop_at: float  # where the ego stops to yield
+    touch: float  # where the ego's front would touch the actor's footprint
+    clear: float  # where the ego's rear is past it
+    t_enter: float  # [s] earliest time the actor may be in the path
+    t_in: float  # [s] first predicted sample in the path
+    t_exit: float  # [s] time it is out again (inf: beyond the prediction)
+    label: str
 
 
 class _RouteCache:
@@ -282,9 +295,14 @@ class ExpertAgent(Agent):
         cons: list[tuple[float, float, str]] = []  # (s_c [m], v_c [m/s], reason)
         self._light_constraints(p, s_ego, speed, half_len, cons)
         if p.actors:
-            self._actor_constraints(p, s_ego, speed, math.sqrt(cruise2), half_len, half_wid,
-                                    i0, i1, cons)
-        target, reason, v2prof = self._profile(s_ego, speed, ws, wsl, v2cap, why, cons)
+            crossings: list[_Crossing] = []
+            self._actor_constraints(p, s_ego, speed, half_len, half_wid, i0, i1, cons,
+                                    crossings)
+            if crossings:
+                self._yield(crossings, s_ego, speed, math.sqrt(cruise2), ws, wsl, v2cap, why,
+                            cons)
+        v2prof, ramp, why, labels = self._profile(ws, wsl, v2cap, why, cons)
+        target, reason = self._target(s_ego, speed, wsl, v2prof, ramp, why, labels)
 
         # ---- lateral: pure pursuit from the rear axle
         # ---- lateral: Stanley, i.e. heading error + atan(k e / (v + v_soft)) at the front
@@ -344,10 +362,11 @@ class ExpertAgent(Agent):
             if stop:
                 cons.append((s_line - cfg.stop_line_margin - half_len, 0.0, "light"))
 
-    def _actor_constraints(self, p, s_ego: float, speed: float, cruise: float,
-                           half_len: float, half_wid: float, i0: int, i1: int,
-                           cons: list[tuple[float, float, str]]) -> None:
-        """Constraints from actors in the path now, or predicted to enter it ahead.
+    def _actor_constraints(self, p, s_ego: float, speed: float, half_len: float,
+                           half_wid: float, i0: int, i1: int,
+                           cons: list[tuple[float, float, str]],
+                           crossings: list[_Crossing]) -> None:
+        """Constraints from actors in the path now; crossings of actors predicted to enter it.
 
         Every actor is extrapolated at constant velocity (parked cars have none) to
         ``prediction_steps`` times in ``[0, prediction_time]``; each sample is projected
@@ -404,43 +423,75 @@ class ExpertAgent(Agent):
                 cons.append((s_ego + gap, v_along, why))
             else:  # closer than wished: drop below its speed to open the gap again
                 cons.append((s_ego, max(v_along + cfg.gap_gain * gap, 0.0), why))
-        # not in the path now but predicted to cross it ahead: a conflict only if the ego
-        # would be at the crossing point while the actor is in the path (pedestrians do not
-        # stop for cars, so standing in their way is no safer than passing in front)
+        # not in the path now but predicted to cross it ahead: candidates for yielding
         t = self._t
         last = len(t) - 1
         for i in np.flatnonzero(~now & inside.any(axis=1)).tolist():
             row = inside[i]
             k = int(np.argmax(row))  # first sample in the path
             k_out = last - int(np.argmax(row[::-1]))  # last sample in the path
-            t_enter = float(t[k - 1])  # last sample still outside: the earliest entry
-            t_exit = float(t[k_out + 1]) if k_out < last else math.inf
-            near_edge = float(rear[i, k]) - s_ego  # ego centre travel to touch the actor
-            d_clear = near_edge + 2.0 * (float(lengthwise[i, k]) + half_len)  # ... to pass it
-            if speed * (t_enter - cfg.clear_time) > d_clear:
-                continue  # passes in front, at its present speed
-            if near_edge > cruise * (t_exit + cfg.clear_time):
-                continue  # arrives after the actor has crossed, even at cruise speed
             ped = kind_[near[i]] == "pedestrian"
-            stop_at = float(rear[i, k]) - (cfg.pedestrian_margin if ped else cfg.min_gap)
-            brake_room = stop_at - s_ego
-            if speed * speed > 2.0 * cfg.commit_decel * max(brake_room, 0.0) and (
-                speed * float(t[k]) > d_clear
-            ):
-                continue  # too late to stop short of it, early enough to pass in front
-            cons.append((stop_at, 0.0, "pedestrian" if ped else "vehicle"))
+            near_edge = float(rear[i, k])  # ego centre where it would touch the actor
+            crossings.append(_Crossing(
+                stop_at=near_edge - (cfg.pedestrian_margin if ped else cfg.min_gap),
+                touch=near_edge,
+                clear=near_edge + 2.0 * (float(lengthwise[i, k]) + half_len),
+                t_enter=float(t[k - 1]),  # last sample still outside: the earliest entry
+                t_in=float(t[k]),
+                t_exit=float(t[k_out + 1]) if k_out < last else math.inf,
+                label="pedestrian" if ped else "vehicle",
+            ))
 
-    def _profile(self, s_ego: float, speed: float, ws: np.ndarray, wsl: list[float],
-                 v2cap: np.ndarray, why: np.ndarray, cons: list[tuple[float, float, str]]
-                 ) -> tuple[float, str, np.ndarray]:
-        """Target speed [m/s], its reason and the squared-speed profile ``[W]`` on ``ws``.
+    def _yield(self, crossings: list[_Crossing], s_ego: float, speed: float, cruise: float,
+               ws: np.ndarray, wsl: list[float], v2cap: np.ndarray, why: np.ndarray,
+               cons: list[tuple[float, float, str]]) -> None:
+        """Decide, farthest first, which crossing actors the ego stops for.
+
+        A crossing is a conflict only if the ego would be at the crossing point while the
+        actor is in the path: pedestrians do not stop for cars, so standing in their way
+        is no safer than passing in front. The ego's timing comes from the speed profile
+        of the constraints decided so far, so a stop for something else counts.
+        """
+        cfg = self.cfg
+        for c in sorted(crossings, key=lambda c: -c.touch):
+            if c.touch - s_ego > cruise * (c.t_exit + cfg.clear_time):
+                continue  # arrives after the actor has crossed, even at cruise speed
+            v2prof = self._profile(ws, wsl, v2cap, why, cons)[0]
+            t_clear = self._travel_time(s_ego, speed, ws, v2prof, c.clear)
+            if t_clear + cfg.clear_time < c.t_enter:
+                continue  # passes in front
+            room = c.stop_at - s_ego
+            if speed * speed > 2.0 * cfg.commit_decel * max(room, 0.0) and t_clear < c.t_in:
+                continue  # too late to stop short of it, early enough to pass in front
+            cons.append((c.stop_at, 0.0, c.label))
+
+    def _travel_time(self, s_ego: float, speed: float, ws: np.ndarray, v2prof: np.ndarray,
+                     s_to: float) -> float:
+        """Time [s] to reach ``s_to`` [m] along the profile, accelerating at ``plan_accel``."""
+        v2 = np.minimum(v2prof, speed * speed + 2.0 * self.cfg.plan_accel * (ws - s_ego))
+        v = np.sqrt(np.maximum(v2, 0.0))
+        dt = 2.0 * np.diff(ws) / np.maximum(v[:-1] + v[1:], 1e-3)
+        t = np.concatenate([[0.0], np.cumsum(dt)])
+        # the window starts at the ego's segment start, not at the ego
+        return float(np.interp(s_to, ws, t) - np.interp(s_ego, ws, t))
+
+    def _profile(self, ws: np.ndarray, wsl: list[float], v2cap: np.ndarray, why: np.ndarray,
+                 cons: list[tuple[float, float, str]]
+                 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, list[str]]:
+        """Squared-speed profile ``[W]`` on ``ws`` and what binds it.
 
         A cap ``v2cap[j]`` at ``ws[j]`` or a constraint ``(s_c, v_c)`` bounds the speed
         at ``s`` before it by ``v^2 <= v_j^2 + 2 a (s_j - s)``, and past a constraint
         by ``v_c``; the reverse cumulative minimum of ``v_j^2 + 2 a s_j`` applies them all.
+
+        Output
+        ------
+        v2prof, ramp, why : numpy.ndarray
+            ``[W]`` profile [(m/s)^2], ``v_j^2 + 2 a s_j`` and the label index of each point.
+        labels : list[str]
+            Labels of ``why``.
         """
-        cfg = self.cfg
-        a2 = 2.0 * cfg.comfort_decel
+        a2 = 2.0 * self.cfg.comfort_decel
         labels = ["limit", "curve"]
         if cons:
             v2cap, why = v2cap.copy(), why.copy()
@@ -457,15 +508,20 @@ class ExpertAgent(Agent):
                         v2cap[jb], why[jb] = at, code
         ramp = v2cap + a2 * ws
         v2prof = np.maximum(np.minimum.accumulate(ramp[::-1])[::-1] - a2 * ws, 0.0)
-        # read `speed_preview` seconds ahead, which covers the lag of the speed loop
+        return v2prof, ramp, why, labels
+
+    def _target(self, s_ego: float, speed: float, wsl: list[float], v2prof: np.ndarray,
+                ramp: np.ndarray, why: np.ndarray, labels: list[str]) -> tuple[float, str]:
+        """Target speed [m/s] and its reason: the profile ``speed_preview`` seconds ahead,
+        which covers the lag of the speed loop."""
+        cfg = self.cfg
         s_read = s_ego + cfg.speed_preview * speed
         k = min(max(bisect.bisect_right(wsl, s_read) - 1, 0), len(wsl) - 2)
         w = min(max((s_read - wsl[k]) / (wsl[k + 1] - wsl[k]), 0.0), 1.0)
         target = math.sqrt((1.0 - w) * float(v2prof[k]) + w * float(v2prof[k + 1]))
         if target < cfg.stop_speed:
             target = 0.0
-        reason = labels[int(why[k + int(np.argmin(ramp[k:]))])]
-        return target, reason, v2prof
+        return target, labels[int(why[k + int(np.argmin(ramp[k:]))])]
 
     # ------------------------------------------------------------------ plan
 
