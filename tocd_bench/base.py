@@ -11,13 +11,11 @@ angles in radians, SNR in dB, channel symbols complex with unit average power.
 from __future__ import annotations
 
 import abc
-from dataclasses import dataclass, field
 from collections.abc import Callable
+from dataclasses import dataclass, field
 from typing import Any, ClassVar, Literal
 
 import numpy as np
-
-Observable = Literal["image", "latent", "symbols", "privileged"]
 
 
 @dataclass
