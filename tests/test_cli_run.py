@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 from tocd_bench.cli import main
@@ -41,6 +42,10 @@ def test_single_run_writes_one_record_and_prints_table(tmp_path, capsys) -> None
         assert key in ep
     assert rec["summary"]["episodes"] == 6
     assert rec["versions"]["plugins"]["world"]["source"].startswith("folder")
+    frames = np.load(tmp_path / rec["frames_file"])
+    ratio = frames["5/bandwidth_ratio"]  # one value per frame of episode 5 (route 1: 50 slots)
+    assert ratio.shape == (50,)
+    assert ratio.mean() == pytest.approx(rec["episodes"][5]["link"]["bandwidth_ratio"])
     assert "DS" in capsys.readouterr().out
 
 

@@ -199,6 +199,44 @@ def test_yields_to_crossing_pedestrian():
     assert car.pos[0] > 60.0  # drove on once the pedestrian had crossed
 
 
+def test_passes_in_front_of_a_pedestrian_still_far_from_its_lane():
+    # the pedestrian needs ~3 s to reach the lane; the ego is past its line in ~1.5 s
+    route = straight_route()
+    car = Car(0.0, 0.0, 0.0, 8.0)
+    ped = np.array([12.0, 6.0])
+    ped_v = np.array([0.0, -1.4])
+    agent = expert()
+    agent.reset(route)
+    speeds = []
+    for t in range(80):
+        walker = ActorState(9, "pedestrian", ped.copy(), -math.pi / 2, ped_v, 0.6, 0.6)
+        car.step(agent.act(observe(privileged(route, car, t, actors=[walker]))))
+        ped += ped_v * TAU
+        speeds.append(car.speed)
+    assert min(speeds) > 7.0  # no braking: stopping would leave it in the walker's way
+
+
+def test_stops_short_of_two_pedestrians_crossing_one_behind_the_other():
+    route = straight_route()
+    car = Car(0.0, 0.0, 0.0, 8.0)
+    peds = [np.array([36.0, 6.0]), np.array([31.0, 9.5])]  # the second starts farther out
+    ped_v = np.array([0.0, -1.4])
+    agent = expert()
+    agent.reset(route)
+    clearance = []
+    for t in range(500):
+        walkers = [ActorState(9 + k, "pedestrian", q.copy(), -math.pi / 2, ped_v, 0.6, 0.6)
+                   for k, q in enumerate(peds)]
+        car.step(agent.act(observe(privileged(route, car, t, actors=walkers))))
+        for q in peds:
+            q += ped_v * TAU
+            dx = max(abs(q[0] - car.pos[0]) - EGO_LEN / 2, 0.0)
+            dy = max(abs(q[1] - car.pos[1]) - EGO_WID / 2, 0.0)
+            clearance.append(math.hypot(dx, dy))
+    assert min(clearance) > 1.0
+    assert car.pos[0] > 60.0
+
+
 def test_plan_is_in_ego_frame_with_enough_waypoints():
     # quarter circle to the left of radius 20 m after 3 m straight, rotated and shifted
     theta = np.linspace(0.0, math.pi / 2, 32)

@@ -77,7 +77,8 @@ class EpisodeStats:
     failed_frames: int = 0
     blocks: int = 0
     block_errors: int = 0
-    channel_uses: int = 0
+    channel_uses: list[int] = field(default_factory=list)  # per frame [symbols]
+    quality: list[float] = field(default_factory=list)  # per frame, for codecs that report it
     staleness_sum: int = 0
     idle_slots: int = 0
     stage_s: dict[str, float] = field(default_factory=lambda: dict.fromkeys(STAGES, 0.0))
@@ -145,6 +146,8 @@ class ClosedLoop:
         except Exception as exc:
             raise self._fail("codec", exc) from exc
         t1 = clock()
+        if "quality" in payload.meta:
+            stats.quality.append(float(payload.meta["quality"]))
         csi: ChannelOutput | None = None
         try:
             if payload.symbols is not None:
@@ -155,11 +158,11 @@ class ClosedLoop:
                         "check its config (e.g. snr_db)"
                     )
                 payload.symbols = csi.symbols
-                stats.channel_uses += int(payload.symbols.shape[0])
+                stats.channel_uses.append(int(payload.symbols.shape[0]))
             else:
                 assert payload.data is not None, "a codec payload carries data or symbols"
                 payload.data, report, csi = self.link.send(payload.data, self.channel)
-                stats.channel_uses += report.channel_uses
+                stats.channel_uses.append(report.channel_uses)
                 stats.blocks += report.blocks
                 stats.block_errors += report.block_errors
         except PluginRuntimeError:
@@ -289,7 +292,7 @@ class ClosedLoop:
 
         score = tracker.finish(completed, reason)
         wall = time.perf_counter() - started
-        pixels = int(np.prod(obs.image.shape))
+        ratio = np.asarray(stats.channel_uses, dtype=np.float64) / np.prod(obs.image.shape)
         row: dict[str, Any] = {
             "town": town,
             "route": route,
@@ -305,11 +308,17 @@ class ClosedLoop:
                 "frame_failure_rate": stats.failed_frames / max(stats.frames, 1),
                 "blocks": stats.blocks,
                 "block_errors": stats.block_errors,
-                "channel_uses_per_frame": stats.channel_uses / max(stats.frames, 1),
-                "bandwidth_ratio": stats.channel_uses / max(stats.frames, 1) / pixels,
+                "channel_uses_per_frame": float(np.mean(stats.channel_uses)),
+                "bandwidth_ratio": float(ratio.mean()),
+                "bandwidth_ratio_min": float(ratio.min()),
+                "bandwidth_ratio_max": float(ratio.max()),
                 "mean_staleness_slots": stats.staleness_sum / max(slot - stats.idle_slots, 1),
                 "idle_slots": stats.idle_slots,
             },
             "timing_ms_per_slot": {k: 1e3 * v / max(slot, 1) for k, v in stats.stage_s.items()},
+            # per-frame series; the runner stores them beside the record, not in it
+            "frames": {"bandwidth_ratio": ratio.astype(np.float32),
+                       **({"quality": np.asarray(stats.quality, np.float32)}
+                          if stats.quality else {})},
         }
         return row

@@ -7,6 +7,7 @@ import time
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
 from tocd_bench import registry
@@ -72,6 +73,7 @@ def drive_job(cfg: DictConfig) -> str:
     multirun = hydra_cfg.mode == RunMode.MULTIRUN
     choices = {k: str(cfg[k].name) for k in registry.KINDS}
     episodes: list[dict[str, Any]] = []
+    frames: dict[str, np.ndarray] = {}
     versions: dict[str, Any] = {}
     error: str | None = None
     started = time.perf_counter()
@@ -92,18 +94,35 @@ def drive_job(cfg: DictConfig) -> str:
             multirun and "joblib" in str(hydra_cfg.launcher.get("_target_", ""))
         )
         label = f"{choices['agent']} · {choices['codec']} · {choices['channel']}"
-        _run_plan(loop, plan, int(cfg.eval.seed), episodes, show, label)
+        _run_plan(loop, plan, int(cfg.eval.seed), episodes, frames, show, label)
         built["world"].close()
     except Exception as exc:
         error = one_line(exc)
         if os.environ.get("TOCD_DEBUG") == "1" or os.environ.get("HYDRA_FULL_ERROR") == "1":
-            _write(out, cfg, hydra_cfg, choices, episodes, versions, error, started)
+            _write(out, cfg, hydra_cfg, choices, episodes, frames, versions, error, started)
             raise
-    _write(out, cfg, hydra_cfg, choices, episodes, versions, error, started)
+    _write(out, cfg, hydra_cfg, choices, episodes, frames, versions, error, started)
     return str(out)
 
 
-def _write(out, cfg, hydra_cfg, choices, episodes, versions, error, started) -> None:
+def _write(
+    out: Path,
+    cfg: DictConfig,
+    hydra_cfg: Any,
+    choices: dict[str, str],
+    episodes: list[dict[str, Any]],
+    frames: dict[str, np.ndarray],
+    versions: dict[str, Any],
+    error: str | None,
+    started: float,
+) -> None:
+    """Write ``frames.npz`` (per-frame series, key ``<episode>/<name>``), then the record."""
+    if frames:
+        out.mkdir(parents=True, exist_ok=True)
+        tmp = out / ".frames.npz.tmp"
+        with open(tmp, "wb") as f:
+            np.savez_compressed(f, **frames)
+        os.replace(tmp, out / "frames.npz")
     record = make_record(
         kind="drive", status="failed" if error else "ok", error=error,
         config=OmegaConf.to_container(cfg, resolve=True), choices=choices,
@@ -111,6 +130,8 @@ def _write(out, cfg, hydra_cfg, choices, episodes, versions, error, started) -> 
         episodes=episodes, versions=versions,
     )
     record["wall_time_s"] = time.perf_counter() - started
+    if frames:
+        record["frames_file"] = "frames.npz"
     write_record(out, record)
 
 
@@ -119,6 +140,7 @@ def _run_plan(
     plan: list[dict[str, Any]],
     seed: int,
     episodes: list[dict[str, Any]],
+    frames: dict[str, np.ndarray],
     show: bool,
     label: str,
 ) -> None:
@@ -142,6 +164,7 @@ def _run_plan(
 
         for ep in plan:
             row = loop.run_episode(**ep, base_seed=seed, on_slots=on_slots)
+            frames.update({f"{len(episodes)}/{k}": v for k, v in row.pop("frames").items()})
             episodes.append(row)
             mean = sum(e["driving_score"] for e in episodes) / len(episodes)
             progress.update(task, advance=1, ds=f"{mean:5.1f}")

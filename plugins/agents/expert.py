@@ -38,7 +38,7 @@ from tocd_bench.base import Action, Agent, EdgeObservation, PluginConfig, Route
 from tocd_bench.registry import register_agent
 
 _ACTOR_FIELDS = operator.attrgetter("position", "velocity", "heading", "length", "width", "kind")
-_MAX_ACTOR_SPEED = 15.0  # [m/s] bound on other actors' speed, for the reach pre-filter
+_MAX_VEHICLE_SPEED, _MAX_PEDESTRIAN_SPEED = 15.0, 2.5  # [m/s] bounds for the reach pre-filter
 _ROUTE_PAD = 80.0  # [m] straight extension past the goal, so that previews never run out
 _EPS = 1e-6
 
@@ -380,7 +380,9 @@ class ExpertAgent(Agent):
         wpts = r.points[i0:i1]
         d = pos - 0.5 * (wpts[0] + wpts[-1])
         radius = (0.5 * (r.s_list[i1 - 1] - r.s_list[i0]) + half_wid + cfg.lateral_margin
-                  + max(max(len_), max(wid_)) + cfg.prediction_time * _MAX_ACTOR_SPEED)
+                  + max(max(len_), max(wid_))
+                  + max(cfg.prediction_time * _MAX_PEDESTRIAN_SPEED,
+                        cfg.vehicle_prediction_time * _MAX_VEHICLE_SPEED))
         near = np.flatnonzero(np.einsum("ij,ij->i", d, d) < radius * radius)
         if not len(near):
             return
@@ -405,9 +407,9 @@ class ExpertAgent(Agent):
         lengthwise = 0.5 * (ln * cs + wd * sn)
         # |along| bound: a sample beyond the window's ends projects onto an end point
         inside = (np.abs(lat) < half_wid + across + cfg.lateral_margin) & (np.abs(along) < 2.0)
-        inside &= (s_proj > s_ego) & (self._t <= np.where(
-            np.array([kind_[n] == "pedestrian" for n in near])[:, None],
-            cfg.prediction_time, cfg.vehicle_prediction_time))
+        horizon = np.array([cfg.prediction_time if kind_[n] == "pedestrian"
+                            else cfg.vehicle_prediction_time for n in near])  # [m] [s]
+        inside &= (s_proj > s_ego) & (self._t <= horizon[:, None])
         now = inside[:, 0]
         rear = s_proj - lengthwise - half_len  # [m, T] where the ego's centre may go at most
         for i in np.flatnonzero(now).tolist():
