@@ -156,3 +156,9 @@ def test_versions_and_git(tmp_path):
     assert versions["python"].count(".") == 2
     assert versions["numpy"] == np.__version__
     assert git_commit(tmp_path) is None  # not a repository
+
+
+def test_non_finite_values_are_recorded_as_strings(tmp_path):
+    path = write_record(tmp_path, {"config": {"snr_db": float("nan")},
+                                   "x": [np.float32("inf"), 1.0]})
+    assert json.loads(path.read_text()) == {"config": {"snr_db": "nan"}, "x": ["inf", 1.0]}

@@ -121,6 +121,18 @@ def _jsonable(obj: Any) -> Any:
     raise TypeError(f"cannot store {type(obj).__name__} in a result record")
 
 
+def _finite(obj: Any) -> Any:
+    """Non-finite floats as strings ("nan", "inf"): strict JSON has no NaN, and a bad
+    config value (``channel.snr_db=nan``) must still be recorded with the failure."""
+    if isinstance(obj, float) and not math.isfinite(obj):
+        return str(obj)
+    if isinstance(obj, dict):
+        return {k: _finite(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_finite(v) for v in obj]
+    return obj
+
+
 def write_record(folder: str | os.PathLike[str], record: dict[str, Any]) -> Path:
     """Write ``record`` to ``folder/record.json`` atomically; returns the file path.
 
@@ -134,7 +146,8 @@ def write_record(folder: str | os.PathLike[str], record: dict[str, Any]) -> Path
     fd, tmp = tempfile.mkstemp(dir=folder, prefix=f".{RECORD_NAME}.", suffix=".tmp")
     try:
         with os.fdopen(fd, "w", encoding="utf-8") as f:
-            json.dump(record, f, indent=1, default=_jsonable, allow_nan=False)
+            plain = json.loads(json.dumps(record, default=_jsonable))
+            json.dump(_finite(plain), f, indent=1, allow_nan=False)
             f.write("\n")
             f.flush()
             os.fsync(f.fileno())
