@@ -295,3 +295,31 @@ def test_opposite_lane_is_outside_route_lanes():
         w.route_index = 0
         _, _, _, _, info = w.step(Action())
         assert info["step"].in_route_lanes is inside, offset
+
+
+def test_crossing_pedestrian_waits_for_a_standing_car():
+    def start_crossing(w):
+        tr = w.traffic
+        tr.p_cross[0] = True
+        tr.p_target[0] = -tr.p_d[0]
+        return tr
+
+    w = make(n_vehicles=0, n_pedestrians=1, n_parked=0, ped_cross_rate=0.0)
+    opts = {"town": "test_town06", "route": 0, "weather": "ClearNoon"}
+    w.reset(0, opts)
+    road_heading = float(np.angle(w.traffic.p_face[0]))
+    tr = start_crossing(w)
+    path = []
+    for _ in range(60):
+        w.step(Action(brake=1.0))
+        path.append(tr.p_pos[0])
+    middle = path[len(path) // 2]  # a point the pedestrian crosses, on the road
+    w.reset(0, opts)
+    _aim_at(w, np.array([middle.real, middle.imag]), road_heading, 0.0)
+    tr = start_crossing(w)
+    kinds = []
+    for _ in range(120):
+        _, _, _, _, info = w.step(Action(brake=1.0))
+        kinds += [e.kind for e in info["step"].events]
+    assert "collision_pedestrian" not in kinds
+    assert tr.p_cross[0]  # still waiting on the road beside the car

@@ -58,6 +58,9 @@ class Traffic:
     IDM_A, IDM_B, IDM_S0, IDM_T = 2.0, 3.0, 2.5, 1.2  # [m/s^2], [m/s^2], [m], [s]
     LOOKAHEAD = 40.0  # [m]
     DECIDE_EVERY = 2  # [slots] NPC reaction period (0.1 s), positions still move every slot
+    PARK_CLEAR = 12.0  # [m] parked cars keep this far from either end of a road
+    CROSS_CLEAR = 9.0  # [m] pedestrians start crossing this far from either end of a road
+    PED_MARGIN = 0.5  # [m] a crossing pedestrian waits this close to a vehicle's footprint
 
     def __init__(self, town: Town, p: TrafficParams, rng: np.random.Generator,
                  ego_xy: np.ndarray) -> None:
@@ -81,9 +84,10 @@ class Traffic:
             if len(placed) >= self.p.n_parked:
                 break
             e = int(rng.integers(roads.count))
-            if roads.length[e] < 16.0:
+            # clear of junction exits, where turning cars run wide
+            if roads.length[e] < 2 * self.PARK_CLEAR + 4.0:
                 continue
-            s = float(rng.uniform(6.0, roads.length[e] - 6.0))
+            s = float(rng.uniform(self.PARK_CLEAR, roads.length[e] - self.PARK_CLEAR))
             side = int(rng.choice([-1, 1]))
             if any(q == e and sd == side and abs(s - t) < 7.0 for q, sd, t in placed):
                 continue
@@ -218,7 +222,7 @@ class Traffic:
     def step(self, dt: float, ego_pos: complex, ego_vel: complex, ego_dir: complex) -> None:
         """Advance every actor by ``dt`` [s] given the ego state (complex ``x + iy``)."""
         self._step_vehicles(dt, ego_pos, ego_vel)
-        self._step_pedestrians(dt, ego_pos)
+        self._step_pedestrians(dt, ego_pos, ego_dir)
 
     def _step_vehicles(self, dt: float, ego_pos: complex, ego_vel: complex) -> None:
         n = self.nv
@@ -275,7 +279,7 @@ class Traffic:
         acc = self.IDM_A * (1 - (v / v0) ** 4 - (s_star / np.maximum(g, 0.01)) ** 2)
         return np.clip(acc, -9.0, self.IDM_A)
 
-    def _step_pedestrians(self, dt: float, ego_pos: complex) -> None:
+    def _step_pedestrians(self, dt: float, ego_pos: complex, ego_dir: complex) -> None:
         if self.np_ == 0:
             return
         walking = ~self.p_cross
@@ -288,7 +292,8 @@ class Traffic:
         # start crossing only mid-block and with no vehicle close to where they step out
         start = self.rng.random(self.np_) < self.p.cross_rate * dt
         if start.any():
-            start &= walking & (s > 5.0) & (s < self.p_len - 5.0)
+            # not where a car queued at a stop line would stand
+            start &= walking & (s > self.CROSS_CLEAR) & (s < self.p_len - self.CROSS_CLEAR)
             cars = np.append(self.v_pos, ego_pos)
             for i in np.flatnonzero(start):
                 if np.min(np.abs(cars - self.p_pos[i])) > self.p.ped_clearance:
@@ -296,11 +301,33 @@ class Traffic:
                     self.p_target[i] = -self.p_d[i]
         if self.p_cross.any():
             step = np.clip(self.p_target - self.p_d, -self.p_speed * dt, self.p_speed * dt)
+            step = np.where(self._blocked(step, ego_pos, ego_dir), 0.0, step)
             self.p_d = self.p_d + self.p_cross * step
             self.p_cross &= np.abs(self.p_target - self.p_d) > 1e-6
         old = self.p_pos
         self.p_pos, self.p_face = self._ped_pose()
         self.p_cvel = (self.p_pos - old) / dt
+
+
+    def _blocked(self, step: np.ndarray, ego_pos: complex, ego_dir: complex) -> np.ndarray:
+        """``[P]`` bool: crossing pedestrians whose next step would walk into a vehicle.
+
+        A pedestrian waits for a car standing or passing in its way (as people do),
+        rather than walking into its side; cars yield to pedestrians already on the road.
+        """
+        crossing = np.flatnonzero(self.p_cross)
+        blocked = np.zeros(self.np_, bool)
+        if len(crossing) == 0:
+            return blocked
+        nxt = self.p_pos[crossing] + self.p_face[crossing] * np.abs(step[crossing])
+        cars = np.append(self.v_pos, ego_pos)
+        dirs = np.append(self.v_dir, ego_dir)
+        rel = (nxt[:, None] - cars[None, :]) * dirs.conj()[None, :]
+        inside = (np.abs(rel.real) < CAR_LENGTH / 2 + self.PED_MARGIN) & (
+            np.abs(rel.imag) < CAR_WIDTH / 2 + self.PED_MARGIN
+        )
+        blocked[crossing] = inside.any(1)
+        return blocked
 
 
 def _xy(c: np.ndarray) -> np.ndarray:
