@@ -32,13 +32,11 @@ from tocd_bench.base import (
 )
 from tocd_bench.link import DigitalLink
 from tocd_bench.score import ScoreConfig, ScoreTracker
+from tocd_bench.transport import STAGES as TRANSPORT_STAGES
+from tocd_bench.transport import PluginRuntimeError, Transport, plugin_error
 
 FAILURE_POLICIES = ("hold", "grey", "skip")
-STAGES = ("encode", "link", "decode", "agent", "world", "score")
-
-
-class PluginRuntimeError(RuntimeError):
-    """A plugin raised or returned garbage during an episode."""
+STAGES = (*TRANSPORT_STAGES, "agent", "world", "score")
 
 
 def episode_seed(base: int, town: str, route: int, weather: str, repetition: int) -> int:
@@ -125,60 +123,26 @@ class ClosedLoop:
             if not isinstance(value, int) or value < 0:
                 raise ValueError(f"delay.{key} must be a whole number of slots >= 0, got {value!r}")
         check_pairing(codec, agent, names["codec"], names["agent"])
-        if codec.payload == "bytes":
-            codec.bind_link(link.symbols_for)
+        self.transport = Transport(codec, channel, link, names)
         self.world, self.codec, self.channel, self.agent = world, codec, channel, agent
         self.names, self.link, self.delay = names, link, delay
         self.failure_policy, self.score_cfg = failure_policy, score
 
     def _fail(self, kind: str, exc: BaseException) -> PluginRuntimeError:
-        return PluginRuntimeError(
-            f"{kind} plugin {self.names[kind]!r} raised {type(exc).__name__}: {exc}"
-        )
+        return plugin_error(self.names, kind, exc)
 
     def _transmit(
         self, image: np.ndarray, stats: EpisodeStats
     ) -> tuple[Decoded, ChannelOutput | None]:
-        clock = time.perf_counter
-        t0 = clock()
-        try:
-            payload = self.codec.encode(image)
-        except Exception as exc:
-            raise self._fail("codec", exc) from exc
-        t1 = clock()
-        if "quality" in payload.meta:
-            stats.quality.append(float(payload.meta["quality"]))
-        csi: ChannelOutput | None = None
-        try:
-            if payload.symbols is not None:
-                csi = self.channel.transmit(payload.symbols)
-                if not (np.isfinite(csi.symbols).all() and np.isfinite(csi.noise_var).all()):
-                    raise PluginRuntimeError(
-                        f"channel plugin {self.names['channel']!r} returned NaN or Inf symbols; "
-                        "check its config (e.g. snr_db)"
-                    )
-                payload.symbols = csi.symbols
-                stats.channel_uses.append(int(payload.symbols.shape[0]))
-            else:
-                assert payload.data is not None, "a codec payload carries data or symbols"
-                payload.data, report, csi = self.link.send(payload.data, self.channel)
-                stats.channel_uses.append(report.channel_uses)
-                stats.blocks += report.blocks
-                stats.block_errors += report.block_errors
-        except PluginRuntimeError:
-            raise
-        except Exception as exc:
-            raise self._fail("channel", exc) from exc
-        t2 = clock()
-        try:
-            decoded = self.codec.decode(payload, csi)
-        except Exception as exc:
-            raise self._fail("codec", exc) from exc
-        t3 = clock()
-        stats.stage_s["encode"] += t1 - t0
-        stats.stage_s["link"] += t2 - t1
-        stats.stage_s["decode"] += t3 - t2
-        return decoded, csi
+        sent = self.transport.send(image)
+        if "quality" in sent.meta:
+            stats.quality.append(float(sent.meta["quality"]))
+        stats.channel_uses.append(sent.channel_uses)
+        stats.blocks += sent.blocks
+        stats.block_errors += sent.block_errors
+        for stage, seconds in sent.stage_s.items():
+            stats.stage_s[stage] += seconds
+        return sent.decoded, sent.csi
 
     def run_episode(
         self,
@@ -191,8 +155,9 @@ class ClosedLoop:
     ) -> dict[str, Any]:
         """Drive one episode; returns its result row (see :mod:`tocd_bench.results`)."""
         seed = episode_seed(base_seed, town, route, weather, repetition)
-        world_seed, codec_ss, channel_ss, agent_ss = np.random.SeedSequence(seed).spawn(4)
+        world_seed, codec_ss, channel_ss, agent_ss, link_ss = np.random.SeedSequence(seed).spawn(5)
         self.codec.seed(np.random.default_rng(codec_ss))
+        self.link.seed(np.random.default_rng(link_ss))
         self.channel.seed(np.random.default_rng(channel_ss))
         self.agent.seed(np.random.default_rng(agent_ss))
         started = time.perf_counter()
