@@ -12,8 +12,10 @@ A job writes ``record.json`` in its output folder::
      "summary": {...}}
 
 The metrics aggregated per record kind are defined once, in :data:`RECORD_KINDS`;
-tables read their columns from there, so a later kind (``link``: PSNR, BLER ...)
-only adds an entry.
+tables read their columns from there. ``link`` records (``tocd-bench link``) hold one
+row per weather in ``episodes`` (``weather``, ``frames``, ``psnr``, ``ssim``, ``ratio``,
+``block_error_rate``, ``frame_failure_rate``, ``decode_failure_rate``, ...; see
+:mod:`tocd_bench.linklevel`).
 """
 
 from __future__ import annotations
@@ -91,6 +93,24 @@ RECORD_KINDS: dict[str, RecordKind] = {
             ("route_deviation", "dev"),
             ("blocked", "blocked"),
             ("timeout", "timeout"),
+        ),
+    ),
+    # one "episode" row per weather of the link-level mode (tocd_bench.linklevel)
+    "link": RecordKind(
+        metrics=(
+            Metric("psnr", "PSNR [dB]", 2),
+            Metric("ssim", "SSIM", 4),
+            Metric("ratio", "ratio", 4, higher_is_better=False),
+            Metric("block_error_rate", "BLER", 4, higher_is_better=False),
+            Metric("frame_failure_rate", "FER", 4, higher_is_better=False),
+            Metric("decode_failure_rate", "dec. fail", 4, higher_is_better=False),
+        ),
+        counts="counts",
+        count_order=(
+            ("frames", "frames"),
+            ("lost_frames", "lost"),
+            ("blocks", "blocks"),
+            ("block_errors", "blk err"),
         ),
     ),
 }
@@ -385,6 +405,10 @@ def summarise(episodes: Sequence[dict[str, Any]], kind: str = "drive") -> dict[s
     For ``drive``: ``driving_score_mean``, ``driving_score_ci95``,
     ``route_completion_mean``, ``infraction_penalty_mean`` (``None`` without
     episodes), ``episodes`` (count) and ``infractions`` (counts summed per name).
+    For ``link``: ``psnr_mean``, ``ssim_mean``, ``ratio_mean``, ``block_error_rate_mean``,
+    ``frame_failure_rate_mean``, ``decode_failure_rate_mean`` (means over the weather
+    rows, each of which holds as many frames), ``episodes`` (weathers) and ``counts``
+    (frames, lost frames, blocks, block errors, summed).
     """
     spec = RECORD_KINDS.get(kind)
     if spec is None:

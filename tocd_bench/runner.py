@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import os
 import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -57,66 +59,104 @@ def _plugin_versions(cfg: DictConfig, built: dict[str, Any]) -> dict[str, dict[s
     return out
 
 
-def drive_job(cfg: DictConfig) -> str:
-    """Hydra task: run the protocol of ``cfg``; returns the job's output folder.
+@dataclass
+class Job:
+    """One Hydra job's output: what its body fills in, written as the record whatever happens.
+
+    Parameters
+    ----------
+    kind : str
+        Record kind (a key of :data:`tocd_bench.results.RECORD_KINDS`).
+    out : Path
+        The job's output folder.
+    progress : bool
+        Whether the body may draw progress bars (not in joblib workers, whose
+        bars would interleave).
+    choices : dict[str, str]
+        Plugin name per kind.
+    seeds : dict[str, int]
+        Base seeds of the job, by config key.
+    """
+
+    kind: str
+    out: Path
+    progress: bool
+    choices: dict[str, str]
+    seeds: dict[str, int]
+    episodes: list[dict[str, Any]] = field(default_factory=list)
+    frames: dict[str, np.ndarray] = field(default_factory=dict)  # per-frame series
+    versions: dict[str, Any] = field(default_factory=dict)
+
+
+def run_job(
+    cfg: DictConfig, kind: str, seeds: dict[str, int], body: Callable[[DictConfig, Job], None]
+) -> str:
+    """Run ``body(cfg, job)`` as a Hydra task and write its record; returns the output folder.
 
     A failure is recorded (``status: failed`` with a one-line error, and the
     episodes finished so far) rather than raised, so the other points of a sweep
     run; the CLI reports it. With ``--debug`` it re-raises after recording.
     """
-
     from hydra.core.hydra_config import HydraConfig
     from hydra.types import RunMode
 
     hydra_cfg = HydraConfig.get()
-    out = Path(hydra_cfg.runtime.output_dir)
     multirun = hydra_cfg.mode == RunMode.MULTIRUN
-    choices = {k: str(cfg[k].name) for k in registry.KINDS}
-    episodes: list[dict[str, Any]] = []
-    frames: dict[str, np.ndarray] = {}
-    versions: dict[str, Any] = {}
+    job = Job(
+        kind=kind,
+        out=Path(hydra_cfg.runtime.output_dir),
+        progress=bool(cfg.progress) and not (
+            multirun and "joblib" in str(hydra_cfg.launcher.get("_target_", ""))
+        ),
+        choices={k: str(cfg[k].name) for k in registry.KINDS},
+        seeds=seeds,
+    )
     error: str | None = None
     started = time.perf_counter()
     try:
-        registry.discover(list(cfg.plugins.paths))
-        built = {kind: registry.create(kind, cfg[kind]) for kind in registry.KINDS}
-        versions["plugins"] = _plugin_versions(cfg, built)
-        loop = ClosedLoop(
-            world=built["world"], codec=built["codec"], channel=built["channel"],
-            agent=built["agent"], names=choices,
-            link=DigitalLink(to_dataclass(LinkConfig, cfg.link)),
-            delay=to_dataclass(Delay, cfg.delay),
-            failure_policy=cfg.loop.failure_policy,
-            score=to_dataclass(ScoreConfig, cfg.score),
-        )
-        plan = episodes_of(cfg, built["world"])
-        show = bool(cfg.progress) and not (
-            multirun and "joblib" in str(hydra_cfg.launcher.get("_target_", ""))
-        )
-        label = f"{choices['agent']} · {choices['codec']} · {choices['channel']}"
-        _run_plan(loop, plan, int(cfg.eval.seed), episodes, frames, show, label)
-        built["world"].close()
+        body(cfg, job)
     except Exception as exc:
         error = one_line(exc)
         if os.environ.get("TOCD_DEBUG") == "1" or os.environ.get("HYDRA_FULL_ERROR") == "1":
-            _write(out, cfg, hydra_cfg, choices, episodes, frames, versions, error, started)
+            _write(job, cfg, hydra_cfg, error, started)
             raise
-    _write(out, cfg, hydra_cfg, choices, episodes, frames, versions, error, started)
-    return str(out)
+    _write(job, cfg, hydra_cfg, error, started)
+    return str(job.out)
 
 
-def _write(
-    out: Path,
-    cfg: DictConfig,
-    hydra_cfg: Any,
-    choices: dict[str, str],
-    episodes: list[dict[str, Any]],
-    frames: dict[str, np.ndarray],
-    versions: dict[str, Any],
-    error: str | None,
-    started: float,
-) -> None:
+def build_plugins(cfg: DictConfig, job: Job) -> dict[str, Any]:
+    """The plugins ``cfg`` names (drop-in folders loaded first); records their versions."""
+    registry.discover(list(cfg.plugins.paths))
+    built = {kind: registry.create(kind, cfg[kind]) for kind in registry.KINDS}
+    job.versions["plugins"] = _plugin_versions(cfg, built)
+    return built
+
+
+def drive_job(cfg: DictConfig) -> str:
+    """Hydra task: run the driving protocol of ``cfg``; returns the job's output folder."""
+    return run_job(cfg, "drive", {"eval.seed": int(cfg.eval.seed)}, _drive)
+
+
+def _drive(cfg: DictConfig, job: Job) -> None:
+    built = build_plugins(cfg, job)
+    choices = job.choices
+    loop = ClosedLoop(
+        world=built["world"], codec=built["codec"], channel=built["channel"],
+        agent=built["agent"], names=choices,
+        link=DigitalLink(to_dataclass(LinkConfig, cfg.link)),
+        delay=to_dataclass(Delay, cfg.delay),
+        failure_policy=cfg.loop.failure_policy,
+        score=to_dataclass(ScoreConfig, cfg.score),
+    )
+    plan = episodes_of(cfg, built["world"])
+    label = f"{choices['agent']} · {choices['codec']} · {choices['channel']}"
+    _run_plan(loop, plan, int(cfg.eval.seed), job.episodes, job.frames, job.progress, label)
+    built["world"].close()
+
+
+def _write(job: Job, cfg: DictConfig, hydra_cfg: Any, error: str | None, started: float) -> None:
     """Write ``frames.npz`` (per-frame series, key ``<episode>/<name>``), then the record."""
+    out, frames = job.out, job.frames
     if frames:
         out.mkdir(parents=True, exist_ok=True)
         tmp = out / ".frames.npz.tmp"
@@ -124,10 +164,10 @@ def _write(
             np.savez_compressed(f, **frames)
         os.replace(tmp, out / "frames.npz")
     record = make_record(
-        kind="drive", status="failed" if error else "ok", error=error,
-        config=OmegaConf.to_container(cfg, resolve=True), choices=choices,
-        overrides=list(hydra_cfg.overrides.task), seeds={"eval.seed": int(cfg.eval.seed)},
-        episodes=episodes, versions=versions,
+        kind=job.kind, status="failed" if error else "ok", error=error,
+        config=OmegaConf.to_container(cfg, resolve=True), choices=job.choices,
+        overrides=list(hydra_cfg.overrides.task), seeds=job.seeds,
+        episodes=job.episodes, versions=job.versions,
     )
     record["wall_time_s"] = time.perf_counter() - started
     if frames:

@@ -5,7 +5,8 @@ flattened to dotted keys, plus the plugin choices ``world``, ``codec``, ``channe
 ``agent``), or by the keys given explicitly. Each row aggregates the episodes of
 its group with :func:`tocd_bench.results.summarise` and counts the group's failed
 jobs. Rows are ranked by the record kind's primary metric (mean driving score for
-``drive`` records); the metric columns come from :data:`tocd_bench.results.RECORD_KINDS`.
+``drive`` records, mean PSNR for ``link`` records); the metric and count columns come
+from :data:`tocd_bench.results.RECORD_KINDS`, so a new kind needs no change here.
 """
 
 from __future__ import annotations

@@ -1,6 +1,8 @@
-"""Typed schema of the primary config: every key of ``tocd-bench run`` outside the plugin groups.
+"""Typed schemas of the primary configs: every key outside the plugin groups.
 
-Stored in Hydra's ConfigStore as ``run_schema`` and placed first in ``run.yaml``'s
+``tocd-bench run`` composes ``run.yaml`` on :class:`RunConfig` (stored in Hydra's
+ConfigStore as ``run_schema``), ``tocd-bench link`` composes ``link.yaml`` on
+:class:`LinkRunConfig` (``link_schema``). Each schema comes first in its file's
 defaults list, so a typo (``eval.repetition=2``) or a wrong type
 (``delay.uplink=abc``) fails at composition with the key named.
 """
@@ -51,7 +53,37 @@ class RunConfig:
     progress: bool = True  # rich progress bars
 
 
+@dataclass
+class FramesConfig:
+    """The link-level mode's test frames, rendered by driving ``agent`` through the world.
+
+    Per weather, the frames are spread over the towns (as evenly as they go) and,
+    in each town, taken every ``every`` slots from the evaluation routes in turn.
+    """
+
+    towns: list[str] | None = None  # default: the world's test towns
+    weathers: list[str] | None = None  # default: all the world's weathers
+    per_weather: int = 25  # frames per weather
+    every: int = 10  # [slots] between two sampled frames
+    warmup: int = 20  # [slots] driven before the first sample of a route
+    seed: int = 0  # base of the frames' (and the transmissions') seeds
+
+
+@dataclass
+class LinkRunConfig:
+    world: Any = None
+    codec: Any = None
+    channel: Any = None
+    agent: Any = None  # drives the car that films the frames
+    link: LinkConfig = field(default_factory=LinkConfig)
+    loop: LoopConfig = field(default_factory=LoopConfig)  # failure_policy: what a lost frame shows
+    frames: FramesConfig = field(default_factory=FramesConfig)
+    plugins: PluginsConfig = field(default_factory=PluginsConfig)
+    progress: bool = True  # rich progress bars
+
+
 def store() -> None:
     from hydra.core.config_store import ConfigStore
 
     ConfigStore.instance().store(name="run_schema", node=RunConfig)
+    ConfigStore.instance().store(name="link_schema", node=LinkRunConfig)
