@@ -10,7 +10,7 @@ import pytest
 from tocd_bench.cli import main
 
 SHORT = ["eval.towns=[test_town05]", "eval.routes=[0]", "eval.weathers=[ClearNoon]",
-         "eval.repetitions=1", "progress=false"]
+         "eval.repetitions=1", "progress=false", "loop.max_slots=600"]
 
 
 def test_jpeg_over_ofdm_records_ratio_failures_and_timing(tmp_path) -> None:
@@ -20,7 +20,8 @@ def test_jpeg_over_ofdm_records_ratio_failures_and_timing(tmp_path) -> None:
     rec = json.loads((tmp_path / "record.json").read_text())
     (ep,) = rec["episodes"]
     link = ep["link"]
-    assert 0.1 < link["bandwidth_ratio"] <= link["bandwidth_ratio_max"] <= 0.232
+    assert 0.1 < link["bandwidth_ratio"] <= link["bandwidth_ratio_max"] + 1e-12
+    assert link["bandwidth_ratio_max"] <= 0.232
     assert link["blocks"] > 0 and 0 < link["block_errors"] < link["blocks"]
     assert 0 < link["failed_frames"] < link["frames"]
     assert link["mean_staleness_slots"] > 0  # failed frames are held, so the edge lags

@@ -1,7 +1,8 @@
 """Behaviour of the privileged expert on hand-built privileged states (no world needed).
 
-A kinematic bicycle with first-order throttle/brake stands in for the vehicle,
-so each scenario is a closed loop of a few hundred slots.
+A kinematic bicycle whose throttle and brake map straight to acceleration stands in
+for the vehicle (its geometry differs a little from the expert's defaults, as a real
+model mismatch would), so each scenario is a closed loop of a few hundred slots.
 """
 
 from __future__ import annotations
@@ -65,8 +66,7 @@ def observe(p: PrivilegedState) -> EdgeObservation:
 
 
 def expert(**overrides) -> ExpertAgent:
-    agent = ExpertAgent(ExpertConfig(name="expert", **overrides))
-    return agent
+    return ExpertAgent(ExpertConfig(name="expert", **overrides))
 
 
 def test_straight_road_lateral_tracking_converges():

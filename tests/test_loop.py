@@ -127,3 +127,11 @@ def test_episode_seed_depends_on_identity_only() -> None:
     assert len({a, episode_seed(1, "t", 1, "w", 2), episode_seed(0, "u", 1, "w", 2),
                 episode_seed(0, "t", 2, "w", 2), episode_seed(0, "t", 1, "x", 2),
                 episode_seed(0, "t", 1, "w", 3)}) == 6
+
+
+def test_max_slots_ends_the_episode_with_partial_completion() -> None:
+    loop, world, _ = make_loop(Delay())
+    loop.max_slots = 10
+    row = loop.run_episode("line", 0, "clear", 0, base_seed=0)
+    assert row["slots"] == 10 and row["termination"] == "max_slots"
+    assert 0 < row["route_completion"] < 100

@@ -341,7 +341,13 @@ class ChannelOutput:
 
 
 class Channel(Plugin):
-    """A wireless channel, modulation-agnostic: complex symbols in, equalised symbols out."""
+    """A wireless channel, modulation-agnostic: complex symbols in, equalised symbols out.
+
+    ``noiseless`` is True for a channel that never alters a symbol (h = 1, no noise):
+    the digital link then knows every block arrives and skips simulating the frame.
+    """
+
+    noiseless: ClassVar[bool] = False
 
     @abc.abstractmethod
     def transmit(self, symbols: np.ndarray) -> ChannelOutput:

@@ -100,6 +100,9 @@ class ClosedLoop:
         measurements) or ``skip`` (no command this slot; the vehicle keeps the last one).
     score : ScoreConfig
         Driving-score rules.
+    max_slots : int | None
+        End an episode after this many slots (termination ``max_slots``: RC counts
+        the progress made); ``None`` lets the score's route timeout decide.
     """
 
     def __init__(
@@ -113,7 +116,10 @@ class ClosedLoop:
         delay: Delay,
         failure_policy: str,
         score: ScoreConfig,
+        max_slots: int | None = None,
     ) -> None:
+        if max_slots is not None and max_slots < 1:
+            raise ValueError(f"loop.max_slots must be >= 1 or null, got {max_slots}")
         if failure_policy not in FAILURE_POLICIES:
             raise ValueError(
                 f"unknown loop.failure_policy {failure_policy!r}; "
@@ -127,6 +133,7 @@ class ClosedLoop:
         self.world, self.codec, self.channel, self.agent = world, codec, channel, agent
         self.names, self.link, self.delay = names, link, delay
         self.failure_policy, self.score_cfg = failure_policy, score
+        self.max_slots = max_slots
 
     def _fail(self, kind: str, exc: BaseException) -> PluginRuntimeError:
         return plugin_error(self.names, kind, exc)
@@ -251,6 +258,9 @@ class ClosedLoop:
                 break
             if reason is not None or truncated:
                 reason = reason or "truncated"
+                break
+            if slot == self.max_slots:
+                reason = "max_slots"
                 break
         if on_slots is not None:
             on_slots(slot % 100)

@@ -147,6 +147,7 @@ def _drive(cfg: DictConfig, job: Job) -> None:
         delay=to_dataclass(Delay, cfg.delay),
         failure_policy=cfg.loop.failure_policy,
         score=to_dataclass(ScoreConfig, cfg.score),
+        max_slots=cfg.loop.max_slots,
     )
     plan = episodes_of(cfg, built["world"])
     label = f"{choices['agent']} · {choices['codec']} · {choices['channel']}"

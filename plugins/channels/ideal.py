@@ -19,6 +19,8 @@ class IdealConfig(PluginConfig):
 class IdealChannel(Channel):
     """Every symbol arrives as sent (h = 1, noise variance 0)."""
 
+    noiseless = True
+
     def transmit(self, symbols: np.ndarray) -> ChannelOutput:
         n = symbols.shape[0]
         return ChannelOutput(

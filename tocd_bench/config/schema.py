@@ -31,6 +31,7 @@ class EvalConfig:
 @dataclass
 class LoopConfig:
     failure_policy: str = "hold"  # hold | grey | skip, when a frame fails to decode
+    max_slots: int | None = None  # [slots] cut episodes short (smoke runs); null: no cap
 
 
 @dataclass

@@ -195,11 +195,12 @@ class DigitalLink:
             Channel uses, blocks and failed blocks.
         csi : ChannelOutput | None
             The channel's output for the frame's ``[blocks * n / m]`` symbols
-            (``None`` in ``error_free`` mode or for an empty frame).
+            (``None`` in ``error_free`` mode, over a noiseless channel or for an
+            empty frame).
         """
         blocks = self.blocks_for(len(data))
         report = LinkReport(channel_uses=blocks * self.block_symbols, blocks=blocks)
-        if self.cfg.mode == "error_free" or blocks == 0:
+        if self.cfg.mode == "error_free" or blocks == 0 or channel.noiseless:
             return data, report, None
         bits = np.zeros(blocks * self.payload_bits, dtype=np.uint8)
         bits[: 8 * len(data)] = np.unpackbits(np.frombuffer(data, dtype=np.uint8))
