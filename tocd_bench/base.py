@@ -44,6 +44,11 @@ class Plugin(abc.ABC):  # noqa: B024 - a common base, the kinds add the abstract
     def seed(self, rng: np.random.Generator) -> None:
         self.rng = rng
 
+    @property
+    def label(self) -> str:
+        """How records and tables name this plugin; one with several backends says which ran."""
+        return self.cfg.name
+
 
 # --------------------------------------------------------------------------- world
 

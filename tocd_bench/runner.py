@@ -86,6 +86,7 @@ class Job:
     episodes: list[dict[str, Any]] = field(default_factory=list)
     frames: dict[str, np.ndarray] = field(default_factory=dict)  # per-frame series
     versions: dict[str, Any] = field(default_factory=dict)
+    labels: dict[str, str] = field(default_factory=dict)  # plugin labels (backend in use)
 
 
 def run_job(
@@ -129,6 +130,7 @@ def build_plugins(cfg: DictConfig, job: Job) -> dict[str, Any]:
     registry.discover(list(cfg.plugins.paths))
     built = {kind: registry.create(kind, cfg[kind]) for kind in registry.KINDS}
     job.versions["plugins"] = _plugin_versions(cfg, built)
+    job.labels = {kind: plugin.label for kind, plugin in built.items()}
     return built
 
 
@@ -171,6 +173,7 @@ def _write(job: Job, cfg: DictConfig, hydra_cfg: Any, error: str | None, started
         episodes=job.episodes, versions=job.versions,
     )
     record["wall_time_s"] = time.perf_counter() - started
+    record["labels"] = job.labels
     if frames:
         record["frames_file"] = "frames.npz"
     write_record(out, record)

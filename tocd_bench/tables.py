@@ -58,7 +58,10 @@ def config_values(record: dict[str, Any]) -> dict[str, Any]:
 
     ``<group>.name`` is dropped for each chosen plugin group: the choice says it.
     """
-    choices = {k: v for k, v in (record.get("choices") or {}).items() if v is not None}
+    labels = record.get("labels") or {}  # e.g. "bpg (pillow_heif)": which backend ran
+    choices = {
+        k: labels.get(k, v) for k, v in (record.get("choices") or {}).items() if v is not None
+    }
     flat = flatten(record.get("config") or {})
     for group in choices:
         flat.pop(f"{group}.name", None)

@@ -98,6 +98,10 @@ class BpgCodec(RateControlledCodec):
         super().__init__(cfg)
         self.backend = self._pick_backend(cfg)
 
+    @property
+    def label(self) -> str:
+        return f"bpg ({self.backend})"
+
     def _pick_backend(self, cfg: BpgConfig) -> str:
         enc, dec = shutil.which(cfg.bpgenc), shutil.which(cfg.bpgdec)
         if cfg.backend == "auto":
