@@ -65,7 +65,7 @@ def main() -> None:
     base = results["raw"]["ms/slot"]
     for codec in results:
         extra = results[codec]["ms/slot"] - base
-        print(f"{codec:10s} adds {extra:6.2f} ms per slot to the raw/ideal baseline ({base:.2f} ms)")
+        print(f"{codec:10s} adds {extra:6.2f} ms per slot to raw/ideal ({base:.2f} ms)")
 
 
 if __name__ == "__main__":
