@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from tocd_bench import registry
-from tocd_bench.base import Codec, Decoded, Delay, Payload, PluginConfig
+from tocd_bench.base import Action, Codec, Decoded, Delay, Payload, PluginConfig
 from tocd_bench.link import DigitalLink, LinkConfig
 from tocd_bench.loop import ClosedLoop, episode_seed
 from tocd_bench.score import ScoreConfig
@@ -135,3 +135,12 @@ def test_max_slots_ends_the_episode_with_partial_completion() -> None:
     row = loop.run_episode("line", 0, "clear", 0, base_seed=0)
     assert row["slots"] == 10 and row["termination"] == "max_slots"
     assert 0 < row["route_completion"] < 100
+
+
+def test_non_finite_command_is_a_one_line_plugin_error() -> None:
+    from tocd_bench.loop import PluginRuntimeError
+
+    loop, _, agent = make_loop(Delay())
+    agent.act = lambda obs: Action(throttle=float("nan"))
+    with pytest.raises(PluginRuntimeError, match="agent plugin 'slot' returned a non-finite"):
+        loop.run_episode("line", 0, "clear", 0, base_seed=0)

@@ -72,10 +72,11 @@ class Action:
     brake: float = 0.0
 
     def clipped(self) -> Action:
+        """The control limited to its ranges (plain floats: this runs every slot)."""
         return Action(
-            float(np.clip(self.steer, -1.0, 1.0)),
-            float(np.clip(self.throttle, 0.0, 1.0)),
-            float(np.clip(self.brake, 0.0, 1.0)),
+            min(max(float(self.steer), -1.0), 1.0),
+            min(max(float(self.throttle), 0.0), 1.0),
+            min(max(float(self.brake), 0.0), 1.0),
         )
 
 

@@ -10,6 +10,7 @@ knows no concrete plugin: it talks to the four bases of :mod:`tocd_bench.base`.
 from __future__ import annotations
 
 import hashlib
+import math
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
@@ -233,10 +234,15 @@ class ClosedLoop:
                     stale=stale,
                 )
                 try:
-                    command = self.agent.act(edge_obs)
+                    command = self.agent.act(edge_obs).clipped()
                 except Exception as exc:
                     raise self._fail("agent", exc) from exc
-                commands[slot + delay.agent + delay.downlink + delay.control] = command.clipped()
+                if not math.isfinite(command.steer + command.throttle + command.brake):
+                    raise PluginRuntimeError(
+                        f"agent plugin {self.names['agent']!r} returned a non-finite command "
+                        f"{command}"
+                    )
+                commands[slot + delay.agent + delay.downlink + delay.control] = command
             else:
                 stats.idle_slots += 1
             t1 = clock()

@@ -14,10 +14,12 @@ It reads the world's privileged state (route, actors, lights) and drives with
   ``v^2 <= v_c^2 + 2 a_comf (s_c - s)`` towards every constraint point
   ``(s_c, v_c)``: red (and stoppable yellow) lights on the route, pedestrians in
   or predicted to enter its path, vehicles ahead (time gap + minimum gap) and
-  parked cars that block the lane. An actor predicted to enter the path is
-  ignored when the ego, at its present speed, is past the entry point
-  ``clear_time`` before the actor arrives: stopping there would leave the ego
-  standing in the actor's way.
+  parked cars that block the lane. Actors are extrapolated at constant
+  velocity (pedestrians ``prediction_time``, vehicles ``vehicle_prediction_time``
+  ahead); one predicted to cross the path is yielded to only if the ego, timed
+  on its own speed profile, would be at the crossing point while the actor is
+  there (``clear_time`` margin either side). Stopping for a pedestrian it could
+  pass in front of would leave the ego standing in the walker's way.
 
 After every :meth:`ExpertAgent.act` the agent stores an :class:`ExpertPlan` in
 ``last_plan``: the action, the positions it expects to reach at the next
@@ -37,7 +39,7 @@ import numpy as np
 from tocd_bench.base import Action, Agent, EdgeObservation, PluginConfig, Route
 from tocd_bench.registry import register_agent
 
-_ACTOR_FIELDS = operator.attrgetter("position", "velocity", "heading", "length", "width", "kind")
+_ACTOR_FIELDS = operator.attrgetter("position", "velocity", "heading", "length", "width")
 _MAX_VEHICLE_SPEED, _MAX_PEDESTRIAN_SPEED = 15.0, 2.5  # [m/s] bounds for the reach pre-filter
 _ROUTE_PAD = 80.0  # [m] straight extension past the goal, so that previews never run out
 _EPS = 1e-6
@@ -64,7 +66,8 @@ class ExpertConfig(PluginConfig):
     yellow_decel: float = 3.5  # [m/s^2] stop for yellow only if this suffices
     horizon: float = 50.0  # [m] route preview length
     speed_preview: float = 0.3  # [s] target speed read this far ahead, to cover control lag
-    stop_speed: float = 0.3  # [m/s] targets below this mean "stand still"
+    stop_speed: float = 0.8  # [m/s] targets below this mean "stand still"
+    start_speed: float = 1.5  # [m/s] a standing ego drives off only for targets above this
     # constraints
     stop_line_margin: float = 1.0  # [m] front bumper to the stop line when stopped
     time_gap: float = 1.2  # [s] time gap to a lead vehicle
@@ -220,7 +223,9 @@ class ExpertAgent(Agent):
     """Privileged autopilot: Stanley steering + PID on a constraint-aware speed profile.
 
     ``last_plan`` (an :class:`ExpertPlan`) describes the latest :meth:`act`; it is
-    computed on first access, so that evaluation runs never pay for it.
+    computed on first access, so that evaluation runs never pay for it. The expert
+    drives from the state at the frame's capture slot and does not compensate the
+    delay (``obs.delay``): it is the zero-delay reference and the data labeller.
     """
 
     consumes = frozenset({"privileged"})
@@ -237,6 +242,7 @@ class ExpertAgent(Agent):
     def _reset_state(self) -> None:
         self._integral = 0.0
         self._prev_err = 0.0
+        self._holding = False  # standing still on full brake
         self._yellow: dict[int, bool] = {}  # light id -> stop decision of this yellow phase
         self._plan: ExpertPlan | None = None
         self._plan_inputs: tuple | None = None
@@ -304,7 +310,6 @@ class ExpertAgent(Agent):
         v2prof, ramp, why, labels = self._profile(ws, wsl, v2cap, why, cons)
         target, reason = self._target(s_ego, speed, wsl, v2prof, ramp, why, labels)
 
-        # ---- lateral: pure pursuit from the rear axle
         # ---- lateral: Stanley, i.e. heading error + atan(k e / (v + v_soft)) at the front
         # axle; exact on arcs (no corner cutting), which keeps clear of kerb-side cars
         front = cfg.wheelbase - cfg.rear_axle
@@ -315,9 +320,16 @@ class ExpertAgent(Agent):
         steer = min(max(-delta / cfg.max_steer_angle, -1.0), 1.0)  # delta > 0 is CCW
 
         # ---- longitudinal: PID on the speed error, full brake to hold a standstill
+        # (the hysteresis between stop_speed and start_speed keeps it from creeping
+        # towards a stop point in throttle/brake flickers, which would be poor labels)
+        if self._holding:
+            self._holding = target < cfg.start_speed
+        else:
+            self._holding = target < cfg.stop_speed and speed < cfg.stop_speed
         err = target - speed
-        if target < cfg.stop_speed and speed < cfg.stop_speed:
+        if self._holding:
             self._integral, self._prev_err = 0.0, 0.0
+            target, v2prof = 0.0, np.zeros_like(v2prof)  # the plan says "stay" too
             action = Action(steer=steer, throttle=0.0, brake=1.0)
         else:
             self._integral = min(max(self._integral + err * cfg.slot, -cfg.integral_max),
@@ -373,23 +385,31 @@ class ExpertAgent(Agent):
         on the nearest window point, giving its arc length and lateral offset.
         """
         cfg, r = self.cfg, self._route
-        pos_, vel_, hdg_, len_, wid_, kind_ = zip(*map(_ACTOR_FIELDS, p.actors), strict=True)
-        pos = np.array(pos_, dtype=np.float64)  # [M, 2]
+        actors = p.actors
+        if p.actor_position is not None:  # the world's stacked arrays
+            pos, vel_all, hdg_all, size = (p.actor_position, p.actor_velocity, p.actor_heading,
+                                           p.actor_size)
+        else:
+            pos_, vel_, hdg_, len_, wid_ = zip(*map(_ACTOR_FIELDS, actors), strict=True)
+            pos = np.array(pos_, dtype=np.float64)  # [M, 2]
+            vel_all = np.array(vel_, dtype=np.float64)  # [M, 2]
+            hdg_all = np.array(hdg_, dtype=np.float64)  # [M]
+            size = np.stack([len_, wid_], axis=1).astype(np.float64)  # [M, 2] length, width
         # only actors that can come within reach of the window matter; the window lies
         # within half its arc length of its chord's midpoint
         wpts = r.points[i0:i1]
         d = pos - 0.5 * (wpts[0] + wpts[-1])
         radius = (0.5 * (r.s_list[i1 - 1] - r.s_list[i0]) + half_wid + cfg.lateral_margin
-                  + max(max(len_), max(wid_))
+                  + float(size.max())
                   + max(cfg.prediction_time * _MAX_PEDESTRIAN_SPEED,
                         cfg.vehicle_prediction_time * _MAX_VEHICLE_SPEED))
         near = np.flatnonzero(np.einsum("ij,ij->i", d, d) < radius * radius)
         if not len(near):
             return
-        vel = np.array(vel_, dtype=np.float64)[near]  # [m, 2]
+        vel = vel_all[near]  # [m, 2]
+        kind = [actors[n].kind for n in near]
         samples = pos[near, None, :] + vel[:, None, :] * self._t[None, :, None]  # [m, T, 2]
         m, nt = len(near), len(self._t)
-        geo = np.array((hdg_, len_, wid_), dtype=np.float64)[:, near]  # [3, m]
         flat = samples.reshape(-1, 2)  # [m*T, 2]
         # nearest window point: argmin |w|^2 - 2 f.w (|f|^2 is the same along a row)
         j = np.argmin(r.sq_norm[i0:i1] - 2.0 * (flat @ wpts.T), axis=1)
@@ -399,27 +419,28 @@ class ExpertAgent(Agent):
         lat = np.einsum("ij,ij->i", rel, nj).reshape(m, nt)
         s_proj = r.s[i0:i1][j].reshape(m, nt) + along
         # footprint half extents across and along the route (actor heading vs. tangent)
-        hv = np.stack([np.cos(geo[0]), np.sin(geo[0])], axis=1)[:, None, :]  # [m, 1, 2]
+        hdg = hdg_all[near]
+        hv = np.stack([np.cos(hdg), np.sin(hdg)], axis=1)[:, None, :]  # [m, 1, 2]
         cs = np.abs((hv * tj.reshape(m, nt, 2)).sum(axis=2))
         sn = np.abs((hv * nj.reshape(m, nt, 2)).sum(axis=2))
-        ln, wd = geo[1][:, None], geo[2][:, None]
+        ln, wd = size[near, 0:1], size[near, 1:2]
         across = 0.5 * (ln * sn + wd * cs)
         lengthwise = 0.5 * (ln * cs + wd * sn)
         # |along| bound: a sample beyond the window's ends projects onto an end point
         inside = (np.abs(lat) < half_wid + across + cfg.lateral_margin) & (np.abs(along) < 2.0)
-        horizon = np.array([cfg.prediction_time if kind_[n] == "pedestrian"
-                            else cfg.vehicle_prediction_time for n in near])  # [m] [s]
+        horizon = np.array([cfg.prediction_time if k == "pedestrian"
+                            else cfg.vehicle_prediction_time for k in kind])  # [m] [s]
         inside &= (s_proj > s_ego) & (self._t <= horizon[:, None])
         now = inside[:, 0]
         rear = s_proj - lengthwise - half_len  # [m, T] where the ego's centre may go at most
         for i in np.flatnonzero(now).tolist():
-            kind = kind_[near[i]]
-            if kind == "pedestrian":
+            if kind[i] == "pedestrian":
                 cons.append((float(rear[i, 0]) - cfg.pedestrian_margin, 0.0, "pedestrian"))
                 continue
             # follow a vehicle at its speed along the route; parked cars stand still
-            v_along = max(float(vel[i] @ tj[i * nt]), 0.0) if kind == "vehicle" else 0.0
-            why = "static" if kind == "parked" else "vehicle"
+            moving = kind[i] == "vehicle"
+            v_along = max(float(vel[i] @ tj[i * nt]), 0.0) if moving else 0.0
+            why = "vehicle" if moving else "static"
             gap = float(rear[i, 0]) - s_ego - cfg.min_gap - cfg.time_gap * speed
             if gap >= 0.0:
                 cons.append((s_ego + gap, v_along, why))
@@ -432,7 +453,7 @@ class ExpertAgent(Agent):
             row = inside[i]
             k = int(np.argmax(row))  # first sample in the path
             k_out = last - int(np.argmax(row[::-1]))  # last sample in the path
-            ped = kind_[near[i]] == "pedestrian"
+            ped = kind[i] == "pedestrian"
             near_edge = float(rear[i, k])  # ego centre where it would touch the actor
             crossings.append(_Crossing(
                 stop_at=near_edge - (cfg.pedestrian_margin if ped else cfg.min_gap),

@@ -319,14 +319,20 @@ class Traffic:
         blocked = np.zeros(self.np_, bool)
         if len(crossing) == 0:
             return blocked
-        nxt = self.p_pos[crossing] + self.p_face[crossing] * np.abs(step[crossing])
+        now = self.p_pos[crossing]
+        nxt = now + self.p_face[crossing] * np.abs(step[crossing])
         cars = np.append(self.v_pos, ego_pos)
-        dirs = np.append(self.v_dir, ego_dir)
-        rel = (nxt[:, None] - cars[None, :]) * dirs.conj()[None, :]
-        inside = (np.abs(rel.real) < CAR_LENGTH / 2 + self.PED_MARGIN) & (
-            np.abs(rel.imag) < CAR_WIDTH / 2 + self.PED_MARGIN
-        )
-        blocked[crossing] = inside.any(1)
+        back = np.append(self.v_dir, ego_dir).conj()
+
+        def near(p: np.ndarray) -> np.ndarray:
+            rel = (p[:, None] - cars[None, :]) * back[None, :]
+            return (np.abs(rel.real) < CAR_LENGTH / 2 + self.PED_MARGIN) & (
+                np.abs(rel.imag) < CAR_WIDTH / 2 + self.PED_MARGIN
+            )
+
+        # only steps that walk up to a car: one already that close (a car stopped
+        # just before it) walks on and clears, instead of both waiting for each other
+        blocked[crossing] = (near(nxt) & ~near(now)).any(1)
         return blocked
 
 
