@@ -259,6 +259,9 @@ class Traffic:
         ahead = (fwd > 0.1) & (fwd < self.LOOKAHEAD) & (np.abs(rel.imag) < self._reach[:m])
         # NPCs ignore NPCs crossing or coming the other way (the lights keep those apart)
         ahead[:, :n] &= (dirn[None, :] * back[:, None]).real > 0.3
+        # a pedestrian beside the car, not ahead of its bumper, is not in its way (and
+        # waits for it to pass: stopping for it would leave both waiting for ever)
+        ahead[:, n + 1 :] &= fwd[:, n + 1 :] > CAR_LENGTH / 2
         gap = np.where(ahead, fwd - self._half_len[:m], np.inf)
         j = gap.argmin(1)
         g = gap[self._rows, j]
