@@ -9,7 +9,7 @@ from typing import Annotated, Any
 
 import typer
 
-from tocd_bench.commands.run import launch_and_print
+from tocd_bench.commands.run import add_hydra_command
 
 EPILOG = (
     "Examples: tocd-bench link codec=jpeg channel=awgn channel.snr_db=10 | "
@@ -19,31 +19,13 @@ FIGURE = "link.png"  # written into a sweep's folder
 
 
 def register(app: typer.Typer) -> None:
-    @app.command(
-        context_settings={"allow_extra_args": True, "ignore_unknown_options": True},
-        epilog=EPILOG,
+    add_hydra_command(
+        app, "link",
+        "Codec x channel without driving: PSNR, SSIM, ratio, block and frame failures on "
+        "frames rendered from the world (Hydra overrides: key=value). A sweep also draws "
+        "quality vs SNR and vs ratio into its folder (link.png).",
+        EPILOG, _link_task, config_name="link", after=_plot_sweep,
     )
-    def link(
-        ctx: typer.Context,
-        multirun: bool = typer.Option(
-            False, "-m", "--multirun", help="Sweep: comma-separated values, Hydra launchers."
-        ),
-        cfg: bool = typer.Option(False, "--cfg", help="Print the composed config and exit."),
-        fmt: str = typer.Option("rich", "--format", help="Table format: rich|markdown|csv|json."),
-    ) -> None:
-        """Codec x channel without driving: PSNR, SSIM, ratio, block and frame failures on
-        frames rendered from the world (Hydra overrides: key=value). A sweep also draws
-        quality vs SNR and vs ratio into its folder (link.png)."""
-        from tocd_bench import hydra_app
-
-        overrides = list(ctx.args)
-        if cfg:
-            typer.echo(hydra_app.show_config(overrides, config_name="link"))
-            return
-        from tocd_bench.linklevel import link_job
-
-        launch_and_print(link_job, overrides, multirun, fmt, config_name="link",
-                         after=_plot_sweep if multirun else None)
 
     @app.command("plot")
     def plot(
@@ -57,6 +39,12 @@ def register(app: typer.Typer) -> None:
         from tocd_bench.results import read_records
 
         typer.echo(f"figure: {plot_link(read_records(paths), out)}")
+
+
+def _link_task() -> Any:
+    from tocd_bench.linklevel import link_job
+
+    return link_job
 
 
 def _plot_sweep(records: list[dict[str, Any]]) -> None:

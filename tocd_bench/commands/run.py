@@ -18,12 +18,22 @@ class RunFailed(RuntimeError):
     """The job ran but failed; its record holds the error."""
 
 
-def register(app: typer.Typer) -> None:
-    @app.command(
-        context_settings={"allow_extra_args": True, "ignore_unknown_options": True},
-        epilog=EPILOG,
-    )
-    def run(
+def add_hydra_command(
+    app: typer.Typer,
+    name: str,
+    doc: str,
+    epilog: str,
+    task: Callable[[], Callable[[Any], str]],
+    config_name: str,
+    after: Callable[[list[dict[str, Any]]], None] | None = None,
+) -> None:
+    """Add ``tocd-bench NAME [-m] [--cfg] [OVERRIDES...]`` running ``task()`` through Hydra.
+
+    ``task`` returns the Hydra task function; it is called only when the command
+    runs, so heavy imports stay out of ``--help``. ``after`` runs on a sweep's records.
+    """
+
+    def command(
         ctx: typer.Context,
         multirun: bool = typer.Option(
             False, "-m", "--multirun", help="Sweep: comma-separated values, Hydra launchers."
@@ -31,16 +41,35 @@ def register(app: typer.Typer) -> None:
         cfg: bool = typer.Option(False, "--cfg", help="Print the composed config and exit."),
         fmt: str = typer.Option("rich", "--format", help="Table format: rich|markdown|csv|json."),
     ) -> None:
-        """Drive the evaluation protocol for one configuration (Hydra overrides: key=value)."""
         from tocd_bench import hydra_app
 
         overrides = list(ctx.args)
         if cfg:
-            typer.echo(hydra_app.show_config(overrides))
+            typer.echo(hydra_app.show_config(overrides, config_name=config_name))
             return
-        from tocd_bench.runner import drive_job
+        launch_and_print(task(), overrides, multirun, fmt, config_name=config_name,
+                         after=after if multirun else None)
 
-        launch_and_print(drive_job, overrides, multirun, fmt)
+    command.__doc__ = doc
+    app.command(
+        name,
+        context_settings={"allow_extra_args": True, "ignore_unknown_options": True},
+        epilog=epilog,
+    )(command)
+
+
+def _drive_task() -> Callable[[Any], str]:
+    from tocd_bench.runner import drive_job
+
+    return drive_job
+
+
+def register(app: typer.Typer) -> None:
+    add_hydra_command(
+        app, "run",
+        "Drive the evaluation protocol for one configuration (Hydra overrides: key=value).",
+        EPILOG, _drive_task, config_name="run",
+    )
 
 
 def launch_and_print(
