@@ -16,6 +16,7 @@ import math
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
+import cv2
 import numpy as np
 import pymunk
 
@@ -92,6 +93,7 @@ class PymunkTownConfig(PluginConfig):
     ped_clearance: float = 12.0  # [m] no crossing starts with a vehicle this close
     goal_radius: float = 3.0  # [m] the episode ends within this distance of the route end
     train_routes: int = 1000  # route ids 0..train_routes-1 exist in training towns
+    render_threads: int = 1  # OpenCV threads (process-wide); 1 is fastest for small frames
     camera: CameraConfig = field(default_factory=CameraConfig)
 
 
@@ -107,6 +109,9 @@ class PymunkTown(World):
     def __init__(self, cfg: PymunkTownConfig) -> None:
         super().__init__(cfg)
         self.cfg: PymunkTownConfig = cfg
+        # OpenCV's thread pool costs more than it saves on 96x256 warps, and parallel
+        # jobs (joblib) already use the cores
+        cv2.setNumThreads(cfg.render_threads)
         c = cfg.camera
         if c.mode not in ("forward", "topdown"):
             raise ValueError(f"unknown camera mode {c.mode!r}; choose from ['forward', 'topdown']")
