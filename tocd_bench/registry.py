@@ -132,8 +132,11 @@ def register(kind: str, name: str, config: type[PluginConfig]) -> Callable[[type
                     f"{kind} plugin {name!r} is defined twice: in {previous.module} "
                     f"({previous.source}) and in {cls.__module__}; rename one"
                 )
+        # a built-in imported directly (before discovery) is still a built-in
+        builtin = cls.__module__.startswith(BUILTIN_PACKAGE + ".")
         _state.plugins[key] = PluginInfo(
-            kind=kind, name=name, source=_state.source, module=cls.__module__,
+            kind=kind, name=name, source="built-in" if builtin else _state.source,
+            module=cls.__module__,
             cls=cls, config=config,
         )
         _store_config(kind, name, config)
