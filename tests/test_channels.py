@@ -180,17 +180,20 @@ def test_ofdm_short_cp_gives_isi_in_the_time_model() -> None:
     n_sub, cp, n_sym = 12, 3, 100
     z = gaussian(n_sub * n_sym)
     frames = 400
-    mse = np.empty(frames)
+    mse, reported = np.empty(frames), np.empty(frames)
     for i in range(frames):
         out = short.transmit(z)
-        assert np.allclose(out.noise_var, 1e-20 / np.abs(out.csi) ** 2, rtol=1e-5)  # nominal
         mse[i] = np.mean(np.abs((out.symbols - z) * out.csi) ** 2)  # pre-ZF error power
+        reported[i] = np.mean(out.noise_var * np.abs(out.csi) ** 2)  # the receiver's P_I
     # Sample m of a symbol misses taps i > cp + m of its own cyclic extension and gets the
     # previous symbol's instead: 2 sigma_i^2 each (1 for the frame's first symbol).
     power = ofdm().tap_power
     missing = sum(power[cp + m + 1 :].sum() for m in range(n_sub)) / n_sub
     expected = missing * (2 * (n_sym - 1) + 1) / n_sym
     assert mse.mean() == pytest.approx(expected, rel=0.1)
+    # the receiver counts it: its SINR matches the error it sees, frame by frame
+    assert reported.mean() == pytest.approx(2 * missing, rel=0.1)
+    assert np.corrcoef(reported, mse)[0, 1] > 0.5
 
 
 @pytest.mark.parametrize("snr_db", [15.0, 25.0])

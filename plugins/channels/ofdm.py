@@ -71,9 +71,14 @@ class OfdmChannel(Channel):
     - ``"time"``: IDFT per OFDM symbol, cyclic prefix of ``cp`` samples, linear
       convolution of the whole stream with the taps, CP removal, DFT. With
       ``cp < n_path - 1`` (the paper's 3 < 7) the previous OFDM symbol leaks in
-      (inter-symbol interference, a warning at construction); the equaliser and
-      ``noise_var`` still assume the nominal model, as a receiver that ignores ISI
-      does, so the ISI shows up as an error floor, not in ``noise_var``.
+      (inter-symbol interference, a warning at construction). The receiver knows
+      the taps (perfect CSI), so it counts the interference in ``noise_var``:
+      sample m of a symbol misses the taps i > cp + m of its own cyclic extension and
+      receives the previous symbol's instead, an error of :math:`2|h_i|^2` each;
+      averaged over the symbol (Parseval: over subcarriers too) that is
+      :math:`P_I = \frac{2}{N_{sub}} \sum_m \sum_{i > cp + m} |h_i|^2`, and
+      ``noise_var`` is :math:`(N_0 + P_I) / |H[k]|^2` (an SINR, spread evenly over the
+      subcarriers). The PHY abstraction and the demapper then see the error floor.
 
     Parameters
     ----------
@@ -91,7 +96,7 @@ class OfdmChannel(Channel):
     : ChannelOutput
         ``symbols`` [n] complex64 ZF-equalised symbols :math:`\check z / H`; ``csi`` [n]
         complex64 the :math:`H[k]` of each symbol's subcarrier; ``noise_var`` [n] float32
-        :math:`N_0 / |H[k]|^2`.
+        :math:`N_0 / |H[k]|^2` (plus the interference of the time model, see above).
     """
 
     def __init__(self, cfg: OfdmConfig) -> None:
@@ -103,10 +108,13 @@ class OfdmChannel(Channel):
         # [n_sub, n_path]; taps longer than a symbol alias onto it, as the DFT does.
         ki = np.outer(np.arange(cfg.n_sub), np.arange(cfg.n_path))
         self._dft = np.exp(-2j * np.pi * ki / cfg.n_sub)
+        # [n_path] weight of |h_i|^2 in the ISI power: 2/n_sub per sample m with i > cp + m
+        i, m = np.arange(cfg.n_path)[:, None], np.arange(cfg.n_sub)[None, :]
+        self._isi_weights = 2.0 * (i > cfg.cp + m).sum(axis=1) / cfg.n_sub
         if cfg.model == "time" and cfg.cp < cfg.n_path - 1:
             warnings.warn(
                 f"ofdm time model: cp={cfg.cp} < n_path-1={cfg.n_path - 1}, so OFDM symbols "
-                "interfere (ISI); noise_var reports the nominal N0/|H|^2 without it",
+                "interfere (ISI); noise_var counts it, so expect an error floor",
                 RuntimeWarning,
                 stacklevel=2,
             )
@@ -124,14 +132,19 @@ class OfdmChannel(Channel):
         h = (self._dft @ taps).astype(np.complex64)  # [n_sub]
         noise = complex_noise(self.rng, (n_sym, n_sub), self.no)
 
-        rx = self._through_time_domain(grid, taps) if self.cfg.model == "time" else h * grid
+        interference = 0.0
+        if self.cfg.model == "time":
+            rx = self._through_time_domain(grid, taps)
+            interference = float(self._isi_weights @ np.abs(taps) ** 2)
+        else:
+            rx = h * grid
         rx += noise
         h2 = np.maximum(np.abs(h) ** 2, H2_FLOOR)
         rx *= np.conj(h) / h2
         return ChannelOutput(
             symbols=rx.reshape(-1)[:n],
             csi=np.tile(h, n_sym)[:n],
-            noise_var=np.tile((self.no / h2).astype(np.float32), n_sym)[:n],
+            noise_var=np.tile(((self.no + interference) / h2).astype(np.float32), n_sym)[:n],
         )
 
     def _through_time_domain(self, grid: np.ndarray, taps: np.ndarray) -> np.ndarray:
