@@ -122,11 +122,13 @@ def test_plain_wheel_install_finds_builtin_plugins(wheel, tmp_path):
 
 
 def _editable() -> bool:
-    try:
-        direct = metadata.distribution("tocd-bench").read_text("direct_url.json") or "{}"
-    except metadata.PackageNotFoundError:
-        return False
-    return bool(json.loads(direct).get("dir_info", {}).get("editable"))
+    # every match: the checkout's own tocd_bench.egg-info (no direct_url.json) may
+    # come first on sys.path
+    for dist in metadata.distributions(name="tocd-bench"):
+        direct = json.loads(dist.read_text("direct_url.json") or "{}")
+        if direct.get("dir_info", {}).get("editable"):
+            return True
+    return False
 
 
 @pytest.mark.skipif(not _editable(), reason="tocd-bench is not installed in editable mode")
