@@ -35,6 +35,7 @@ import operator
 from dataclasses import dataclass
 
 import numpy as np
+from tocd_bench_plugins.worlds.pymunk_town.privileged import ACTOR_KINDS
 
 from tocd_bench.base import Action, Agent, EdgeObservation, PluginConfig, Route
 from tocd_bench.registry import register_agent
@@ -389,7 +390,9 @@ class ExpertAgent(Agent):
         if p.actor_position is not None:  # the world's stacked arrays
             pos, vel_all, hdg_all, size = (p.actor_position, p.actor_velocity, p.actor_heading,
                                            p.actor_size)
+            kinds = [ACTOR_KINDS[c] for c in p.actor_kind.tolist()]
         else:
+            kinds = [a.kind for a in actors]
             pos_, vel_, hdg_, len_, wid_ = zip(*map(_ACTOR_FIELDS, actors), strict=True)
             pos = np.array(pos_, dtype=np.float64)  # [M, 2]
             vel_all = np.array(vel_, dtype=np.float64)  # [M, 2]
@@ -407,7 +410,7 @@ class ExpertAgent(Agent):
         if not len(near):
             return
         vel = vel_all[near]  # [m, 2]
-        kind = [actors[n].kind for n in near]
+        kind = [kinds[n] for n in near.tolist()]
         samples = pos[near, None, :] + vel[:, None, :] * self._t[None, :, None]  # [m, T, 2]
         m, nt = len(near), len(self._t)
         flat = samples.reshape(-1, 2)  # [m*T, 2]

@@ -32,7 +32,7 @@ from tocd_bench.base import (
 from tocd_bench.registry import register_world
 
 from . import camera as cam
-from .privileged import ActorState, LightState, PrivilegedState
+from .privileged import ACTOR_KINDS, ActorList, ActorState, LightMap, LightState, PrivilegedState
 from .routes import N_FIXED, RoutePlan, plan_route
 from .sim import (
     CAR_LENGTH,
@@ -196,14 +196,9 @@ class PymunkTown(World):
         self._radius = np.hypot(length, width) / 2 + EGO_RADIUS
         self._events_of = ["collision_vehicle"] * nv + ["collision_pedestrian"] * npd + [
             "collision_static"] * npk
-        self._actor_static = (["vehicle"] * nv + ["pedestrian"] * npd,
-                              length.tolist(), width.tolist())
         self._actor_size = np.stack([length, width], 1)
         self._actor_kind = np.repeat(np.arange(3, dtype=np.int8), [nv, npd, npk])
-        self._parked_states = [
-            ActorState(nv + npd + 1 + k, "parked", tr.parked_xy[k].copy(),
-                       float(tr.parked_heading[k]), np.zeros(2), CAR_LENGTH, CAR_WIDTH)
-            for k in range(npk)]
+        self._actor_kinds = [ACTOR_KINDS[k] for k in self._actor_kind]
         self._stop_mid = town.stop_lines.mean(1) @ np.array([1.0, 1j]) if len(town.lights) \
             else np.zeros(0, complex)
         self._route_c = pts[:, 0] + 1j * pts[:, 1]
@@ -330,23 +325,16 @@ class PymunkTown(World):
     def _privileged(self, x: float, y: float, h: float, vx: float, vy: float,
                     junction: bool, target_index: int) -> PrivilegedState:
         tr, town, plan = self.traffic, self.town, self.plan
-        nv, npd, npk = self.n_actors
-        nm = nv + npd
+        npk = self.n_actors[2]
         ego = ActorState(0, "ego", np.array([x, y]), h, np.array([vx, vy]), CAR_LENGTH,
                          CAR_WIDTH)
         apos, adir = self._poses
         position = _xy(apos)
         velocity = _xy(np.concatenate([tr.v_speed * tr.v_dir, tr.p_cvel, np.zeros(npk)]))
         heading = np.angle(adir)
-        hl = heading[:nm].tolist()
-        kinds, lengths, widths = self._actor_static
-        actors = [ActorState(k + 1, kinds[k], position[k], hl[k], velocity[k], lengths[k],
-                             widths[k]) for k in range(nm)]
-        actors += self._parked_states
+        actors = ActorList(self._actor_kinds, position, velocity, heading, self._actor_size)
         names = [LIGHT_NAMES[q] for q in self.light_state.tolist()]
-        ttc = self.light_ttc.tolist()
-        lines = town.stop_lines
-        lights = {k: LightState(k, lines[k], names[k], ttc[k]) for k in range(len(names))}
+        lights = LightMap(town.stop_lines, names, self.light_ttc.copy())  # frames wait in queues
         return PrivilegedState(
             self.slot, ego, plan.route, plan.s, self.route_index, plan.lights, lights, actors,
             LANE_WIDTH, self.cfg.speed_limit, position, velocity, heading, self._actor_size,

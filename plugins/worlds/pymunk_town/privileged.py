@@ -6,6 +6,7 @@ Ego frame (used for waypoints and target points): x forward, y right [m].
 
 from __future__ import annotations
 
+from collections.abc import Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -112,8 +113,8 @@ class PrivilegedState:
     route_s: np.ndarray
     route_index: int
     route_lights: list[tuple[float, int]]
-    lights: dict[int, LightState]
-    actors: list[ActorState] = field(default_factory=list)
+    lights: Mapping[int, LightState]
+    actors: Sequence[ActorState] = field(default_factory=list)
     lane_width: float = 3.5
     speed_limit: float = 8.0
     actor_position: np.ndarray | None = None
@@ -126,3 +127,47 @@ class PrivilegedState:
 
 
 ACTOR_KINDS = ("vehicle", "pedestrian", "parked")  # ``actor_kind`` codes
+
+
+class ActorList(Sequence[ActorState]):
+    """``PrivilegedState.actors`` built on access from the stacked arrays.
+
+    The world fills the arrays every slot; most consumers (the expert) read only them,
+    so building one :class:`ActorState` per actor per slot would be wasted work.
+    """
+
+    def __init__(self, kinds: Sequence[str], position: np.ndarray, velocity: np.ndarray,
+                 heading: np.ndarray, size: np.ndarray) -> None:
+        self._kinds, self._pos, self._vel = kinds, position, velocity
+        self._hdg, self._size = heading, size
+
+    def __len__(self) -> int:
+        return len(self._kinds)
+
+    def __getitem__(self, k):  # noqa: ANN001 - int or slice, as Sequence
+        if isinstance(k, slice):
+            return [self[i] for i in range(*k.indices(len(self)))]
+        if not -len(self) <= k < len(self):
+            raise IndexError(k)
+        k %= len(self)
+        return ActorState(k + 1, self._kinds[k], self._pos[k], float(self._hdg[k]),
+                          self._vel[k], float(self._size[k, 0]), float(self._size[k, 1]))
+
+
+class LightMap(Mapping[int, LightState]):
+    """``PrivilegedState.lights`` built on access: light id -> :class:`LightState`."""
+
+    def __init__(self, stop_lines: Sequence[np.ndarray], states: Sequence[str],
+                 time_to_change: Sequence[float]) -> None:
+        self._lines, self._states, self._ttc = stop_lines, states, time_to_change
+
+    def __len__(self) -> int:
+        return len(self._states)
+
+    def __iter__(self) -> Iterator[int]:
+        return iter(range(len(self._states)))
+
+    def __getitem__(self, k: int) -> LightState:
+        if not 0 <= k < len(self._states):
+            raise KeyError(k)
+        return LightState(k, self._lines[k], self._states[k], float(self._ttc[k]))
