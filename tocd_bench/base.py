@@ -11,6 +11,7 @@ angles in radians, SNR in dB, channel symbols complex with unit average power.
 from __future__ import annotations
 
 import abc
+import sys
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, ClassVar, Literal
@@ -43,6 +44,11 @@ class Plugin(abc.ABC):  # noqa: B024 - a common base, the kinds add the abstract
 
     def seed(self, rng: np.random.Generator) -> None:
         self.rng = rng
+
+    def version(self) -> str:
+        """A string that changes whenever results would (recorded); default: the module's
+        ``__version__``, empty if it has none."""
+        return str(getattr(sys.modules[type(self).__module__], "__version__", ""))
 
     @property
     def label(self) -> str:
@@ -246,10 +252,6 @@ class World(Plugin):
 
     def close(self) -> None:  # noqa: B027 - optional hook
         """Release resources."""
-
-    def version(self) -> str:
-        """A string that changes whenever episodes would change (recorded in results)."""
-        return "0"
 
 
 # --------------------------------------------------------------------------- codec

@@ -50,12 +50,8 @@ def _plugin_versions(cfg: DictConfig, built: dict[str, Any]) -> dict[str, dict[s
     out = {}
     for kind, plugin in built.items():
         info = registry.get(kind, cfg[kind].name)
-        module = __import__(info.module, fromlist=["_"])
-        version = getattr(module, "__version__", None)
-        if kind == "world":
-            version = plugin.version()
         out[kind] = {"name": info.name, "source": info.source, "module": info.module,
-                     "version": str(version) if version is not None else ""}
+                     "version": plugin.version()}
     return out
 
 
