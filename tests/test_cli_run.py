@@ -92,6 +92,8 @@ def test_failed_sweep_point_is_recorded_and_the_sweep_goes_on(tmp_path, capsys) 
          "codec plugin 'slot_symbols' raised RuntimeError: boom at the crash slot"),
         (["codec=slot_symbols", "channel=slot_nan"],
          "channel plugin 'slot_nan' returned NaN or Inf symbols"),
+        (["channel=slot_nan", "link.mode=abstraction"],
+         "channel plugin 'slot_nan' raised ValueError: returned NaN or Inf symbols"),
     ],
 )
 def test_bad_input_gives_one_line_error(tmp_path, capsys, overrides, message) -> None:

@@ -214,6 +214,8 @@ class DigitalLink:
 
     def _transmit(self, symbols: np.ndarray, channel: Channel) -> ChannelOutput:
         out = channel.transmit(symbols.reshape(-1))
+        if not (np.isfinite(out.symbols).all() and np.isfinite(out.noise_var).all()):
+            raise ValueError("returned NaN or Inf symbols; check its config (e.g. snr_db)")
         if out.symbols.shape != (symbols.size,) or out.noise_var.shape != (symbols.size,):
             raise ValueError(
                 f"channel returned {out.symbols.shape} symbols and {out.noise_var.shape} noise "
