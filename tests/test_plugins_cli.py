@@ -4,23 +4,12 @@ from __future__ import annotations
 
 import json
 
-import pytest
 from fixtures.sandbox import DROPIN, EP_DIST, registry_sandbox
 
 from tocd_bench import registry
 from tocd_bench.cli import main
 
 KEYS = {"kind", "name", "source", "status", "summary", "fields", "error", "module", "file"}
-
-
-@pytest.fixture
-def sandbox(monkeypatch, tmp_path):
-    monkeypatch.chdir(tmp_path)
-    monkeypatch.delenv(registry.PATH_ENV, raising=False)
-    for debug in ("TOCD_DEBUG", "HYDRA_FULL_ERROR"):  # they turn one-line errors into raises
-        monkeypatch.delenv(debug, raising=False)
-    with registry_sandbox() as state:
-        yield state
 
 
 def plugins_json(capsys, *args: str) -> tuple[list[dict], str]:

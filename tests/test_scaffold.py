@@ -20,16 +20,6 @@ KINDS = ("codec", "channel", "agent", "world")
 NAMES = {kind: f"tocd_scaffold_{kind}" for kind in KINDS}
 
 
-@pytest.fixture
-def sandbox(monkeypatch, tmp_path):
-    monkeypatch.chdir(tmp_path)
-    monkeypatch.delenv(registry.PATH_ENV, raising=False)
-    for debug in ("TOCD_DEBUG", "HYDRA_FULL_ERROR"):  # they turn one-line errors into raises
-        monkeypatch.delenv(debug, raising=False)
-    with registry_sandbox() as state:
-        yield state
-
-
 @pytest.fixture(scope="module")
 def scaffolds(tmp_path_factory) -> Path:
     """One folder with a scaffold of every kind, made through the CLI."""

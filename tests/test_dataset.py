@@ -1,0 +1,129 @@
+"""`tocd-bench collect` and the dataset format: counts, streaming, labels, hashes, errors."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+import typer
+from typer.testing import CliRunner
+
+from tocd_bench.commands import collect as collect_command
+from tocd_bench.dataset import MANIFEST, Dataset, DatasetError, future_actions
+
+# 2 episodes x 60 slots; perturbation forced so that every episode has windows
+TINY = ["collect.episodes=2", "collect.max_slots=60", "collect.future_slots=25",
+        "collect.perturb.episode_prob=1.0", "collect.perturb.rate=4.0",
+        "collect.perturb.warmup=5", "progress=false"]
+
+
+def _collect(args: list[str]) -> None:
+    app = typer.Typer()
+    collect_command.register(app)
+    app.command("other")(lambda: None)  # two commands: typer keeps the command name
+    result = CliRunner().invoke(app, ["collect", *args])
+    if result.exception is not None:
+        raise result.exception
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory) -> Path:
+    out = tmp_path_factory.mktemp("tiny")
+    _collect([*TINY, f"hydra.run.dir={out}"])
+    return out
+
+
+def test_manifest_counts_match_the_shards(tiny) -> None:
+    m = json.loads((tiny / MANIFEST).read_text())
+    assert m["counts"]["episodes"] == len(m["shards"]) == 2
+    assert m["counts"]["slots"] == sum(s["slots"] for s in m["shards"]) == 120
+    assert sum(v["slots"] for v in m["counts"]["per_town"].values()) == 120
+    assert sum(v["slots"] for v in m["counts"]["per_weather"].values()) == 120
+    assert set(m["counts"]["per_town"]) == {"train_town01", "train_town02"}
+    for s in m["shards"]:
+        with np.load(tiny / s["file"]) as z:
+            assert len(z["png_offsets"]) - 1 == len(z["action"]) == s["slots"]
+            assert int(z["perturbed"].sum()) == s["perturbed_slots"]
+    record = json.loads((tiny / "record.json").read_text())
+    assert record["kind"] == "collect" and record["status"] == "ok"
+    assert record["dataset"]["content_hash"] == m["content_hash"]
+    assert m["recipe"]["seed"] == 0 and m["config"]["collect"]["episodes"] == 2
+
+
+def test_samples_stream_with_shapes_and_dtypes(tiny) -> None:
+    ds = Dataset(tiny)
+    first = next(ds.samples())
+    assert first["image"].shape == (*ds.image_shape[:2], 3) and first["image"].dtype == np.uint8
+    expected = {"speed": ((), np.float32), "command": ((), np.int8),
+                "target_point": ((2,), np.float32), "timestamp": ((), np.int32),
+                "action": ((3,), np.float32), "executed": ((3,), np.float32),
+                "perturbed": ((), np.bool_), "target_speed": ((), np.float32),
+                "waypoints": ((40, 2), np.float32), "plan_speeds": ((40,), np.float32),
+                "future_actions": ((25, 3), np.float32), "future_mask": ((25,), np.bool_)}
+    for key, (shape, dtype) in expected.items():
+        assert np.shape(first[key]) == shape and np.asarray(first[key]).dtype == dtype, key
+    assert first["town"] == "train_town01" and first["episode"] == 0 and first["slot"] == 0
+    batches = list(ds.batches(32, shuffle=True, seed=1))
+    assert [len(b["action"]) for b in batches] == [32, 32, 32, 24]
+    assert batches[0]["image"].shape == (32, *ds.image_shape)
+    seen = sorted((int(e), int(s)) for b in batches
+                  for e, s in zip(b["episode"], b["slot"], strict=True))
+    assert seen == sorted((e, s) for e in range(2) for s in range(60))  # each slot once
+
+
+def test_future_actions_are_the_labels_shifted_with_an_end_mask(tiny) -> None:
+    shard = Dataset(tiny).load_shard(0)
+    a, fut, mask = shard["action"], shard["future_actions"], shard["future_mask"]
+    n, k = len(a), fut.shape[1]
+    for t in (0, 17, n - 10, n - 1):
+        for j in range(k):
+            if t + 1 + j < n:
+                assert mask[t, j] and np.array_equal(fut[t, j], a[t + 1 + j])
+            else:
+                assert not mask[t, j] and not fut[t, j].any()
+    f, m = future_actions(np.arange(6, dtype=np.float32).reshape(2, 3), 3)
+    assert m.tolist() == [[True, False, False], [False, False, False]]
+
+
+def test_perturbation_flags_and_labels(tiny) -> None:
+    shard = Dataset(tiny).load_shard(0)
+    noisy = shard["perturbed"]
+    assert 0 < noisy.sum() < len(noisy)
+    label, executed = shard["action"], shard["executed"]
+    assert np.array_equal(label[~noisy], executed[~noisy])
+    # the label is the expert's own steer; the car executed it plus the window's offset
+    free = noisy & (np.abs(executed[:, 0]) < 1.0)
+    assert free.any() and (np.abs(executed[free, 0] - label[free, 0]) >= 0.2 - 1e-6).all()
+    assert np.array_equal(label[:, 1:], executed[:, 1:])
+
+
+def test_same_config_and_seed_same_hash(tiny, tmp_path) -> None:
+    _collect([*TINY, f"collect.out={tmp_path / 'again'}", f"hydra.run.dir={tmp_path / 'job'}"])
+    assert Dataset(tmp_path / "again").content_hash == Dataset(tiny).content_hash
+
+
+def test_corrupt_or_missing_shard_gives_one_line(tiny, tmp_path) -> None:
+    bad = tmp_path / "bad"
+    shutil.copytree(tiny, bad)
+    shard = bad / "shard-00001.npz"
+    data = bytearray(shard.read_bytes())
+    data[len(data) // 2] ^= 0xFF
+    shard.write_bytes(bytes(data))
+    with pytest.raises(DatasetError) as err:
+        Dataset(bad)
+    assert "shard-00001.npz" in str(err.value) and "\n" not in str(err.value)
+    with pytest.raises(DatasetError, match="shard-00000.npz.*missing"):
+        (bad / "shard-00000.npz").unlink()
+        Dataset(bad)
+    (bad / MANIFEST).unlink()
+    with pytest.raises(DatasetError, match="manifest.json is missing"):
+        Dataset(bad)
+
+
+def test_refuses_to_write_over_a_dataset(tiny, tmp_path) -> None:
+    with pytest.raises(Exception, match="already holds a dataset"):
+        _collect([*TINY, "collect.episodes=1", f"collect.out={tiny}",
+                  f"hydra.run.dir={tmp_path}"])
