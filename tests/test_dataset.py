@@ -127,3 +127,22 @@ def test_refuses_to_write_over_a_dataset(tiny, tmp_path) -> None:
     with pytest.raises(Exception, match="already holds a dataset"):
         _collect([*TINY, "collect.episodes=1", f"collect.out={tiny}",
                   f"hydra.run.dir={tmp_path}"])
+
+
+def test_episode_plan_spreads_towns_weathers_and_routes() -> None:
+    from omegaconf import OmegaConf
+
+    from tocd_bench import registry
+    from tocd_bench.collect import episode_plan
+    from tocd_bench.config.schema import CollectConfig
+
+    registry.discover([])
+    world = registry.create("world", OmegaConf.create({"name": "pymunk_town"}))
+    plan = episode_plan(world, CollectConfig(episodes=16))
+    assert {(e["town"], e["weather"]) for e in plan} == {
+        (t, w) for t in world.towns("train") for w in world.weathers()}
+    assert {e["weather"] for e in plan[:4]} == set(world.weathers())
+    assert all(0 <= e["route"] < 1000 for e in plan) and len({e["route"] for e in plan}) > 8
+    assert plan == episode_plan(world, CollectConfig(episodes=16))
+    with pytest.raises(ValueError, match=r"holds route 1000, which train_town01 lacks"):
+        episode_plan(world, CollectConfig(routes=[990, 1001]))

@@ -113,6 +113,16 @@ RECORD_KINDS: dict[str, RecordKind] = {
             ("block_errors", "blk err"),
         ),
     ),
+    # one row per episode the expert drove for a dataset (tocd_bench.collect)
+    "collect": RecordKind(
+        metrics=(
+            Metric("slots", "slots", 0),
+            Metric("perturbed_slots", "perturbed", 0),
+            Metric("driving_score", "expert DS", 1),
+            Metric("route_completion", "RC", 1),
+        ),
+        counts="infractions",
+    ),
 }
 
 

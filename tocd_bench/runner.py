@@ -83,6 +83,7 @@ class Job:
     frames: dict[str, np.ndarray] = field(default_factory=dict)  # per-frame series
     versions: dict[str, Any] = field(default_factory=dict)
     labels: dict[str, str] = field(default_factory=dict)  # plugin labels (backend in use)
+    extra: dict[str, Any] = field(default_factory=dict)  # more top-level record keys
 
 
 def run_job(
@@ -170,6 +171,7 @@ def _write(job: Job, cfg: DictConfig, hydra_cfg: Any, error: str | None, started
     )
     record["wall_time_s"] = time.perf_counter() - started
     record["labels"] = job.labels
+    record.update(job.extra)
     if frames:
         record["frames_file"] = "frames.npz"
     write_record(out, record)

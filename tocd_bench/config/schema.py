@@ -2,7 +2,8 @@
 
 ``tocd-bench run`` composes ``run.yaml`` on :class:`RunConfig` (stored in Hydra's
 ConfigStore as ``run_schema``), ``tocd-bench link`` composes ``link.yaml`` on
-:class:`LinkRunConfig` (``link_schema``). Each schema comes first in its file's
+:class:`LinkRunConfig` (``link_schema``), ``tocd-bench collect`` composes ``collect.yaml``
+on :class:`CollectRunConfig` (``collect_schema``). Each schema comes first in its file's
 defaults list, so a typo (``eval.repetition=2``) or a wrong type
 (``delay.uplink=abc``) fails at composition with the key named.
 """
@@ -83,8 +84,60 @@ class LinkRunConfig:
     progress: bool = True  # rich progress bars
 
 
+@dataclass
+class PerturbConfig:
+    """Steering noise injected into the executed command so that recovery states are seen.
+
+    An episode is perturbed with probability ``episode_prob``. In a perturbed episode,
+    after ``warmup`` slots, noise windows start at ``rate`` per second (a Bernoulli draw
+    per slot outside a window); each lasts a uniform whole number of slots in
+    ``duration`` and adds a constant steering offset of uniform magnitude in
+    ``magnitude`` and random sign to the expert's command. The expert then corrects.
+    """
+
+    episode_prob: float = 0.5  # probability that an episode is perturbed
+    rate: float = 0.25  # [1/s] window starts in a perturbed episode
+    duration: list[int] = field(default_factory=lambda: [5, 15])  # [slots] min, max
+    magnitude: list[float] = field(default_factory=lambda: [0.2, 0.5])  # steer offset min, max
+    warmup: int = 40  # [slots] unperturbed start of each episode
+
+
+@dataclass
+class CollectConfig:
+    """Expert dataset collection (``tocd-bench collect``).
+
+    Episode i drives town ``towns[i % T]`` in weather ``weathers[(i + i // T) % W]`` on a
+    route id drawn from ``routes`` (a half-open range ``[start, stop)``) by a hash of
+    (``seed``, town, weather, i), with episode seed
+    :func:`~tocd_bench.loop.episode_seed` of (``seed``, town, route, weather, i).
+    """
+
+    episodes: int = 8
+    max_slots: int | None = 600  # [slots] per episode; null: until the route ends
+    towns: list[str] | None = None  # default: the world's training towns
+    weathers: list[str] | None = None  # default: all the world's weathers
+    routes: list[int] = field(default_factory=lambda: [0, 1000])  # route ids [start, stop)
+    future_slots: int = 30  # [slots] K of the future actions recorded per slot (>= 25)
+    seed: int = 0  # base of every episode seed
+    out: str | None = None  # dataset folder; null: the job's Hydra run dir
+    perturb: PerturbConfig = field(default_factory=PerturbConfig)
+
+
+@dataclass
+class CollectRunConfig:
+    world: Any = None
+    codec: Any = None  # unused (the expert reads the world's state); kept for the job record
+    channel: Any = None  # unused, as codec
+    agent: Any = None  # the labeller: an agent exposing ``last_plan`` (agent=expert)
+    collect: CollectConfig = field(default_factory=CollectConfig)
+    score: ScoreConfig = field(default_factory=ScoreConfig)  # ends episodes as the loop does
+    plugins: PluginsConfig = field(default_factory=PluginsConfig)
+    progress: bool = True  # rich progress bars
+
+
 def store() -> None:
     from hydra.core.config_store import ConfigStore
 
     ConfigStore.instance().store(name="run_schema", node=RunConfig)
     ConfigStore.instance().store(name="link_schema", node=LinkRunConfig)
+    ConfigStore.instance().store(name="collect_schema", node=CollectRunConfig)

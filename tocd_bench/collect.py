@@ -1,0 +1,310 @@
+"""Expert dataset collection: ``tocd-bench collect [overrides]``.
+
+A labelling agent (``agent=expert``: any agent exposing ``last_plan`` with
+``action``, ``waypoints`` ``[P, 2]``, ``speeds`` ``[P]`` and ``target_speed``) drives
+the world's training towns (:class:`~tocd_bench.config.schema.CollectConfig`: towns,
+weathers, a range of route ids, seeds) from the privileged state, with no link and no
+delay. Perturbed episodes add steering noise to the executed command for short
+windows (:class:`~tocd_bench.config.schema.PerturbConfig`), so that the frames show
+the car off the lane centre and the expert's correction; the recorded label is
+always the expert's own action (``action``), the noisy command is kept beside it
+(``executed``) with the ``perturbed`` flag. Episodes end as in the closed loop (route
+completed, the score's deviation / blocked / timeout rules, ``collect.max_slots``).
+
+Every episode becomes one shard of a :mod:`tocd_bench.dataset` folder: by default
+the job's Hydra run dir (``hydra.run.dir``), or ``collect.out=PATH``. The job's
+record (kind ``collect``) holds one row per episode (ids, slots, the expert's driving
+score on it) and ``dataset`` (folder, content hash, counts, frames/s).
+
+Reproducibility: the episode seeds are the closed loop's
+(:func:`~tocd_bench.loop.episode_seed` with the episode index as repetition, split
+as the loop splits them) plus a perturbation stream, so the same config and seed
+give the same shards and the same content hash.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from omegaconf import DictConfig, OmegaConf
+
+from tocd_bench.base import Action, Agent, Delay, EdgeObservation, World
+from tocd_bench.config.schema import CollectConfig, PerturbConfig
+from tocd_bench.dataset import MANIFEST, DatasetError, DatasetWriter
+from tocd_bench.loop import episode_seed
+from tocd_bench.results import collect_versions, git_commit
+from tocd_bench.runner import Job, build_plugins, run_job, to_dataclass
+from tocd_bench.score import ScoreConfig, ScoreTracker
+from tocd_bench.transport import plugin_error
+
+_PERTURB_STREAM = 5  # child of the episode's SeedSequence after the loop's five
+
+@dataclass
+class EpisodeData:
+    """One recorded episode: ``n`` frames and the per-slot arrays of
+    :func:`~tocd_bench.dataset.slot_fields` (future actions are derived on writing)."""
+
+    images: list[np.ndarray]
+    arrays: dict[str, np.ndarray]
+    row: dict[str, Any]
+
+
+def check_config(cc: CollectConfig) -> None:
+    """Refuse a collection config that cannot run, naming the key."""
+    p: PerturbConfig = cc.perturb
+    if cc.episodes < 1:
+        raise ValueError(f"collect.episodes must be >= 1, got {cc.episodes}")
+    if cc.max_slots is not None and cc.max_slots < 1:
+        raise ValueError(f"collect.max_slots must be >= 1 or null, got {cc.max_slots}")
+    if cc.future_slots < 1:
+        raise ValueError(f"collect.future_slots must be >= 1, got {cc.future_slots}")
+    if len(cc.routes) != 2 or not 0 <= cc.routes[0] < cc.routes[1]:
+        raise ValueError(f"collect.routes must be [start, stop) with 0 <= start < stop, "
+                         f"got {list(cc.routes)}")
+    if not 0.0 <= p.episode_prob <= 1.0 or p.rate < 0.0 or p.warmup < 0:
+        raise ValueError("collect.perturb: episode_prob in [0, 1], rate >= 0, warmup >= 0")
+    if len(p.duration) != 2 or not 1 <= p.duration[0] <= p.duration[1]:
+        raise ValueError(f"collect.perturb.duration must be [min, max] slots with "
+                         f"1 <= min <= max, got {list(p.duration)}")
+    if len(p.magnitude) != 2 or not 0.0 <= p.magnitude[0] <= p.magnitude[1]:
+        raise ValueError(f"collect.perturb.magnitude must be [min, max] with "
+                         f"0 <= min <= max, got {list(p.magnitude)}")
+
+
+def episode_plan(world: World, cc: CollectConfig) -> list[dict[str, Any]]:
+    """The episodes to drive, each checked by the world: ``town``, ``route``,
+    ``weather``, ``episode`` (index) and ``seed`` (the episode seed)."""
+    towns = list(cc.towns) if cc.towns is not None else world.towns("train")
+    weathers = list(cc.weathers) if cc.weathers is not None else world.weathers()
+    if not towns or not weathers:
+        raise ValueError("collect.towns and collect.weathers must not be empty")
+    start, stop = int(cc.routes[0]), int(cc.routes[1])
+    for town in dict.fromkeys(towns):
+        world.validate({"town": town, "route": None, "weather": weathers[0]})
+        ids = set(world.routes(town))
+        outside = next((r for r in range(start, stop) if r not in ids), None)
+        if outside is not None:  # the world's own message would list every route id
+            raise ValueError(f"collect.routes={[start, stop]} holds route {outside}, which "
+                             f"{town} lacks (its ids span {min(ids)}..{max(ids)})")
+    plan = []
+    for i in range(cc.episodes):
+        # shifting the weather by one per pass over the towns pairs every town with
+        # every weather within T * W episodes, and shows all weathers from the first pass
+        town, weather = towns[i % len(towns)], weathers[(i + i // len(towns)) % len(weathers)]
+        key = f"{cc.seed}|route|{town}|{weather}|{i}".encode()
+        route = start + int.from_bytes(hashlib.sha256(key).digest()[:8], "little") % (stop - start)
+        world.validate({"town": town, "route": route, "weather": weather})
+        plan.append({"town": town, "route": route, "weather": weather, "episode": i,
+                     "seed": episode_seed(int(cc.seed), town, route, weather, i)})
+    return plan
+
+
+def drive_episode(
+    world: World, agent: Agent, names: dict[str, str], ep: dict[str, Any],
+    cc: CollectConfig, score: ScoreConfig, on_slot: Any = None,
+) -> EpisodeData:
+    """Drive one planned episode with the labeller and record it.
+
+    ``on_slot()`` is called after every slot (progress).
+    """
+    world_ss, _, _, agent_ss, _, perturb_ss = np.random.SeedSequence(ep["seed"]).spawn(6)
+    agent.seed(np.random.default_rng(agent_ss))
+    rng = np.random.default_rng(perturb_ss)
+    options = {"town": ep["town"], "route": ep["route"], "weather": ep["weather"]}
+    try:
+        obs, info = world.reset(int(world_ss.generate_state(1)[0]), options)
+    except ValueError:
+        raise
+    except Exception as exc:
+        raise plugin_error(names, "world", exc) from exc
+    agent.reset(info["route"])
+    tracker = ScoreTracker(score, info["route"], world.tau)
+    p = cc.perturb
+    perturbed_episode = bool(rng.random() < p.episode_prob)
+    start_prob = p.rate * world.tau  # per slot outside a window
+    cols: dict[str, list[Any]] = {k: [] for k in (
+        "speed", "command", "target_point", "timestamp", "action", "executed", "perturbed",
+        "target_speed", "waypoints", "plan_speeds")}
+    images: list[np.ndarray] = []
+    window, offset = 0, 0.0
+    completed, reason, slot = False, None, 0
+    started = time.perf_counter()
+    while True:
+        m = obs.measurements
+        edge = EdgeObservation(now=slot, measurements=m, delay=Delay(), image=obs.image,
+                               privileged=obs.privileged)
+        try:
+            label = agent.act(edge).clipped()
+            plan = agent.last_plan
+        except Exception as exc:
+            raise plugin_error(names, "agent", exc) from exc
+        if plan is None:
+            raise ValueError(f"agent {names['agent']!r} gave no last_plan after act()")
+        if perturbed_episode and window == 0 and slot >= p.warmup and rng.random() < start_prob:
+            window = int(rng.integers(p.duration[0], p.duration[1] + 1))
+            offset = float(rng.choice((-1.0, 1.0)) * rng.uniform(p.magnitude[0], p.magnitude[1]))
+        noisy = window > 0
+        executed = Action(label.steer + offset, label.throttle, label.brake).clipped() \
+            if noisy else label
+        window = max(window - 1, 0)
+        images.append(obs.image.copy())  # the contract does not promise a fresh buffer
+        for key, value in (
+            ("speed", m.speed), ("command", m.command), ("target_point", m.target_point),
+            ("timestamp", m.timestamp), ("action", (label.steer, label.throttle, label.brake)),
+            ("executed", (executed.steer, executed.throttle, executed.brake)),
+            ("perturbed", noisy), ("target_speed", plan.target_speed),
+            ("waypoints", plan.waypoints), ("plan_speeds", plan.speeds),
+        ):
+            cols[key].append(value)
+        try:
+            obs, _, terminated, truncated, info = world.step(executed)
+        except Exception as exc:
+            raise plugin_error(names, "world", exc) from exc
+        reason = tracker.update(slot, info["step"])
+        slot += 1
+        if on_slot is not None:
+            on_slot()
+        if terminated:
+            completed = True
+            break
+        if reason is not None or truncated:
+            reason = reason or "truncated"
+            break
+        if slot == cc.max_slots:
+            reason = "max_slots"
+            break
+    arrays = {k: np.asarray(v) for k, v in cols.items()}
+    result = tracker.finish(completed, reason)
+    row = {**ep, "perturbed": perturbed_episode, "slots": slot,
+           "perturbed_slots": int(arrays["perturbed"].sum()), **asdict(result),
+           "wall_time_s": time.perf_counter() - started}
+    return EpisodeData(images, arrays, row)
+
+
+def record_episodes(
+    world: World, agent: Agent, names: dict[str, str], plan: list[dict[str, Any]],
+    cc: CollectConfig, score: ScoreConfig, folder: Path,
+    on_slot: Any = None, on_episode: Any = None,
+) -> DatasetWriter:
+    """Drive ``plan`` and write one shard per episode into ``folder`` (no manifest yet).
+
+    Episode k's shard is encoded and written by a background thread while episode k + 1
+    is driven (PNG encoding, hashing and fsync release the GIL), one at a time and in
+    order, so the shards are those of a sequential run. ``on_episode(row)`` gets each
+    episode's record row (with its ``shard``) once its shard is on disk.
+    """
+    from concurrent.futures import Future, ThreadPoolExecutor
+
+    writer: DatasetWriter | None = None
+    pending: tuple[Future, dict[str, Any]] | None = None
+
+    def settle() -> None:
+        if pending is not None:
+            future, row = pending
+            entry = future.result()
+            if on_episode is not None:
+                on_episode({**row, "shard": entry["file"]})
+
+    with ThreadPoolExecutor(max_workers=1, thread_name_prefix="shard-writer") as pool:
+        for ep in plan:
+            data = drive_episode(world, agent, names, ep, cc, score, on_slot)
+            if writer is None:
+                writer = DatasetWriter(folder, data.images[0].shape,
+                                       data.arrays["waypoints"].shape[1], cc.future_slots)
+            settle()
+            ids = {k: ep[k] for k in ("town", "route", "weather", "episode", "seed")}
+            pending = (pool.submit(writer.add_episode, ids, data.arrays, data.images), data.row)
+        settle()
+    assert writer is not None  # plan is never empty
+    return writer
+
+
+# ------------------------------------------------------------------ the job
+
+
+def collect_job(cfg: DictConfig) -> str:
+    """Hydra task of ``tocd-bench collect``; returns the job's output folder (its record,
+    kind ``collect``, is written there even on failure)."""
+    return run_job(cfg, "collect", {"collect.seed": int(cfg.collect.seed)}, _collect)
+
+
+def _collect(cfg: DictConfig, job: Job) -> None:
+    cc = to_dataclass(CollectConfig, cfg.collect)
+    check_config(cc)
+    score = to_dataclass(ScoreConfig, cfg.score)
+    built = build_plugins(cfg, job)
+    world, agent, names = built["world"], built["agent"], job.choices
+    if not hasattr(type(agent), "last_plan"):
+        raise ValueError(f"agent {names['agent']!r} has no last_plan (action, waypoints, "
+                         "speeds, target_speed): collect needs a labelling agent, e.g. "
+                         "agent=expert")
+    plan = episode_plan(world, cc)
+    folder = Path(cc.out) if cc.out else job.out
+    if (folder / MANIFEST).exists():  # before driving, not after the first episode
+        raise DatasetError(f"{folder / MANIFEST} exists: {folder} already holds a dataset; "
+                           "pick another collect.out")
+    started = time.perf_counter()
+    slots = 0
+    with _progress(job.progress) as progress:
+        task = progress.add_task(f"collect · {names['agent']}", total=len(plan), rate=0.0,
+                                 frames=0)
+
+        def on_slot() -> None:
+            nonlocal slots
+            slots += 1
+            if slots % 50 == 0:
+                progress.update(task, frames=slots,
+                                rate=slots / max(time.perf_counter() - started, 1e-9))
+
+        def on_episode(row: dict[str, Any]) -> None:
+            job.episodes.append(row)
+            progress.update(task, advance=1, frames=slots,
+                            rate=slots / max(time.perf_counter() - started, 1e-9))
+
+        writer = record_episodes(world, agent, names, plan, cc, score, folder,
+                                 on_slot, on_episode)
+    world.close()
+    wall = time.perf_counter() - started
+    config = OmegaConf.to_container(cfg, resolve=True)
+    recipe = {
+        "command": "tocd-bench collect",
+        "seed": int(cc.seed),
+        "git_commit": git_commit(),
+        "versions": {**collect_versions(), "plugins": job.versions.get("plugins", {})},
+        "wall_time_s": wall,
+        "frames_per_s": slots / max(wall, 1e-9),
+    }
+    manifest = writer.finish(config, recipe)
+    counts = manifest["counts"]
+    job.extra["dataset"] = {"folder": str(folder), "content_hash": manifest["content_hash"],
+                            "counts": {k: counts[k] for k in ("episodes", "slots",
+                                                              "perturbed_slots", "bytes")},
+                            "frames_per_s": recipe["frames_per_s"]}
+    _closing_note(job.progress, folder, manifest, wall)
+
+
+def _closing_note(show: bool, folder: Path, manifest: dict[str, Any], wall: float) -> None:
+    from rich.console import Console
+
+    c = manifest["counts"]
+    per_frame = c["bytes"] / max(c["slots"], 1)
+    Console(stderr=True, quiet=not show).print(
+        f"dataset {folder}: {c['episodes']} episodes, {c['slots']} frames "
+        f"({c['perturbed_slots']} perturbed) in {wall:.1f} s = {c['slots'] / max(wall, 1e-9):.0f} "
+        f"frames/s; {c['bytes'] / 1e6:.1f} MB ({per_frame / 1e3:.1f} KB/frame); "
+        f"content hash {manifest['content_hash'][:16]}", highlight=False)
+
+
+def _progress(show: bool) -> Any:
+    from rich.console import Console
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    columns = (TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
+               TextColumn("episodes · {task.fields[frames]} frames · "
+                          "{task.fields[rate]:>5.0f} frames/s"), TimeElapsedColumn())
+    return Progress(*columns, console=Console(stderr=True), disable=not show, transient=False)

@@ -1,0 +1,458 @@
+"""Driving datasets on disk: episode shards, a manifest with a content hash, a streaming reader.
+
+A dataset is a folder::
+
+    manifest.json          format, counts, fields, shard list (file, sha256, ids), config, recipe
+    shard-00000.npz        one episode: per-slot arrays + the frames as PNG
+    shard-00001.npz        ...
+
+Each shard is a zip of ``.npy`` members (``numpy.load`` reads it), written with fixed
+timestamps so that the same episode gives the same bytes, and atomically (a
+temporary file, then ``os.replace``); the manifest is written last, so a folder
+without one is an unfinished collection. Members, ``n`` the episode's slots:
+
+- ``png`` ``[bytes]`` uint8: the frames, each a lossless PNG, concatenated (OpenCV,
+  zlib level 1, RLE strategy, SUB filter: ~45 KB for a 96 x 256 frame of the pymunk
+  town with its camera noise against 74 KB raw, 0.7 ms to encode, 0.45 ms to decode;
+  the default filter choice saves 2 % and costs 1.3 ms);
+  ``png_offsets`` ``[n + 1]`` int64: frame i is ``png[offsets[i]:offsets[i + 1]]``;
+- one array ``[n, *shape]`` per entry of :func:`slot_fields` (m_t, the labeller's
+  action and plan, the executed command, the perturbation flag, the future actions).
+
+The content hash is the SHA-256 of the shards' ``name sha256`` lines in order: it
+changes with any recorded byte and with nothing else (not the output path, the
+recipe or the wall time). :class:`Dataset` checks the manifest, that every shard is
+there with its size and hash, and each shard's hash again as it streams it; a
+problem raises :class:`DatasetError` with one line naming the file.
+
+This module knows no plugin: the collector (:mod:`tocd_bench.collect`) fills it.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import io
+import json
+import os
+import tempfile
+import zipfile
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+FORMAT = "tocd-bench-dataset"
+VERSION = 1
+MANIFEST = "manifest.json"
+IMAGE_ENCODING = "png"
+_ZIP_TIME = (1980, 1, 1, 0, 0, 0)  # fixed member timestamps: same content, same bytes
+_IDS = ("town", "route", "weather", "episode")  # per-shard ids every sample carries
+
+
+class DatasetError(ValueError):
+    """A dataset that cannot be used; the one-line message names the file."""
+
+
+@dataclass(frozen=True)
+class FieldSpec:
+    """One per-slot array: numpy dtype name and shape after the slot axis."""
+
+    dtype: str
+    shape: tuple[int, ...]
+    doc: str = ""
+
+
+def slot_fields(plan_slots: int, future_slots: int) -> dict[str, FieldSpec]:
+    """The per-slot arrays of a shard (and of a sample), in storage order.
+
+    Parameters
+    ----------
+    plan_slots : int
+        P, slots of the labeller's planned trajectory (the expert's: 40).
+    future_slots : int
+        K, future actions recorded per slot.
+    """
+    f4 = "float32"
+    return {
+        "speed": FieldSpec(f4, (), "ego speed [m/s] (m_t)"),
+        "command": FieldSpec("int8", (), "navigation command, RoadOption 1..4 (m_t)"),
+        "target_point": FieldSpec(f4, (2,), "next route node, ego frame x fwd, y right [m]"),
+        "timestamp": FieldSpec("int32", (), "capture slot t (m_t)"),
+        "action": FieldSpec(f4, (3,), "label: the expert's steer, throttle, brake"),
+        "executed": FieldSpec(f4, (3,), "the command the car executed (label + noise)"),
+        "perturbed": FieldSpec("bool", (), "steering noise was injected at this slot"),
+        "target_speed": FieldSpec(f4, (), "the expert's target speed [m/s]"),
+        "waypoints": FieldSpec(f4, (plan_slots, 2), "planned positions at t+1..t+P, ego [m]"),
+        "plan_speeds": FieldSpec(f4, (plan_slots,), "planned speeds at t+1..t+P [m/s]"),
+        "future_actions": FieldSpec(f4, (future_slots, 3), "labels at t+1..t+K (0 past end)"),
+        "future_mask": FieldSpec("bool", (future_slots,), "future_actions[k] exists"),
+    }
+
+
+def future_actions(actions: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
+    """The actions at ``t + 1 .. t + k`` for every slot t of an episode, padded at its end.
+
+    Input
+    -----
+    actions : [n, 3] float32
+        An episode's actions.
+    k : int
+        Horizon [slots].
+
+    Output
+    ------
+    future : [n, k, 3] float32
+        ``future[t, j] = actions[t + 1 + j]``, zeros past the episode's end.
+    mask : [n, k] bool
+        Whether ``future[t, j]`` exists (``t + 1 + j < n``).
+    """
+    n = len(actions)
+    future = np.zeros((n, k, actions.shape[1]), np.float32)
+    mask = np.zeros((n, k), bool)
+    for j in range(k):
+        m = n - 1 - j  # slots t with t + 1 + j < n
+        if m <= 0:
+            break
+        future[:m, j] = actions[1 + j:]
+        mask[:m, j] = True
+    return future, mask
+
+
+def encode_image(image: np.ndarray) -> bytes:
+    """``[H, W, 3]`` uint8 RGB frame -> lossless PNG bytes."""
+    import cv2
+
+    ok, buf = cv2.imencode(".png", image[:, :, ::-1], [
+        cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_RLE,
+        cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_SUB])
+    if not ok:
+        raise RuntimeError(f"PNG encoding failed for a frame of shape {image.shape}")
+    return buf.tobytes()
+
+
+def decode_image(data: np.ndarray | bytes) -> np.ndarray:
+    """PNG bytes -> ``[H, W, 3]`` uint8 RGB frame."""
+    import cv2
+
+    bgr = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
+    if bgr is None:
+        raise ValueError("not a PNG frame")
+    return np.ascontiguousarray(bgr[:, :, ::-1])
+
+
+def _sha256(data: bytes) -> str:
+    return hashlib.sha256(data).hexdigest()
+
+
+def content_hash(shards: Sequence[dict[str, Any]]) -> str:
+    """SHA-256 over the shards' ``file sha256`` lines, in order."""
+    return _sha256("".join(f"{s['file']} {s['sha256']}\n" for s in shards).encode())
+
+
+def _atomic_write(path: Path, data: bytes) -> None:
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
+    try:
+        os.chmod(tmp, 0o644)  # a dataset is for sharing (mkstemp makes 0600)
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def _zip_arrays(arrays: dict[str, np.ndarray]) -> bytes:
+    """An ``.npz`` (stored, not deflated: the frames are PNG already) with fixed timestamps."""
+    buffer = io.BytesIO()
+    with zipfile.ZipFile(buffer, "w", zipfile.ZIP_STORED) as z:
+        for name, arr in arrays.items():
+            info = zipfile.ZipInfo(name + ".npy", date_time=_ZIP_TIME)
+            info.external_attr = 0o644 << 16
+            with z.open(info, "w", force_zip64=True) as f:
+                np.lib.format.write_array(f, np.ascontiguousarray(arr), allow_pickle=False)
+    return buffer.getvalue()
+
+
+# ------------------------------------------------------------------ writing
+
+
+class DatasetWriter:
+    """Writes episode shards, then the manifest, into ``folder``.
+
+    Parameters
+    ----------
+    folder : Path
+        Output folder (created); it must not already hold a manifest.
+    image_shape : tuple[int, int, int]
+        ``(H, W, 3)`` of every frame.
+    plan_slots, future_slots : int
+        See :func:`slot_fields`.
+    """
+
+    def __init__(self, folder: str | os.PathLike[str], image_shape: tuple[int, int, int],
+                 plan_slots: int, future_slots: int) -> None:
+        self.folder = Path(folder)
+        if (self.folder / MANIFEST).exists():
+            raise DatasetError(f"{self.folder / MANIFEST} exists: {self.folder} already holds "
+                               "a dataset; pick another output folder")
+        self.folder.mkdir(parents=True, exist_ok=True)
+        self.image_shape = tuple(int(v) for v in image_shape)
+        self.fields = slot_fields(plan_slots, future_slots)
+        self.future_slots = future_slots
+        self.shards: list[dict[str, Any]] = []
+        self.bytes_images = 0
+
+    def add_episode(self, ids: dict[str, Any], arrays: dict[str, np.ndarray],
+                    images: Sequence[np.ndarray]) -> dict[str, Any]:
+        """Write one episode as a shard; returns its manifest entry.
+
+        Parameters
+        ----------
+        ids : dict
+            ``town`` (str), ``route`` (int), ``weather`` (str), ``episode`` (int) and any
+            extra JSON values (e.g. ``seed``), kept in the manifest entry.
+        arrays : dict[str, numpy.ndarray]
+            Every field of :func:`slot_fields` but ``future_actions`` and ``future_mask``
+            (derived here from ``action``), each ``[n, *shape]``.
+        images : sequence of [H, W, 3] uint8
+            The n frames.
+        """
+        missing = [k for k in _IDS if k not in ids]
+        if missing:
+            raise ValueError(f"episode ids lack {missing}")
+        n = len(images)
+        if n == 0:
+            raise ValueError("an episode needs at least one slot")
+        out: dict[str, np.ndarray] = {}
+        future, mask = future_actions(np.asarray(arrays["action"], np.float32), self.future_slots)
+        given = {**arrays, "future_actions": future, "future_mask": mask}
+        for name, spec in self.fields.items():
+            if name not in given:
+                raise ValueError(f"episode arrays lack {name!r}")
+            a = np.asarray(given[name]).astype(spec.dtype, copy=False)
+            if a.shape != (n, *spec.shape):
+                raise ValueError(f"{name}: shape {a.shape}, expected {(n, *spec.shape)}")
+            out[name] = a
+        extra = set(arrays) - set(self.fields)
+        if extra:
+            raise ValueError(f"unknown episode arrays {sorted(extra)}")
+        blobs = []
+        for image in images:
+            if image.shape != self.image_shape or image.dtype != np.uint8:
+                raise ValueError(f"frame {image.shape} {image.dtype}, expected "
+                                 f"{self.image_shape} uint8")
+            blobs.append(encode_image(image))
+        offsets = np.zeros(n + 1, np.int64)
+        offsets[1:] = np.cumsum([len(b) for b in blobs])
+        data = _zip_arrays({"png": np.frombuffer(b"".join(blobs), np.uint8),
+                            "png_offsets": offsets, **out})
+        name = f"shard-{len(self.shards):05d}.npz"
+        _atomic_write(self.folder / name, data)
+        self.bytes_images += int(offsets[-1])
+        entry = {"file": name, "sha256": _sha256(data), "bytes": len(data), "slots": n,
+                 "perturbed_slots": int(out["perturbed"].sum()), **ids}
+        self.shards.append(entry)
+        return entry
+
+    def finish(self, config: dict[str, Any], recipe: dict[str, Any]) -> dict[str, Any]:
+        """Write ``manifest.json`` (atomically, last); returns the manifest."""
+        counts: dict[str, Any] = {
+            "episodes": len(self.shards),
+            "slots": sum(s["slots"] for s in self.shards),
+            "perturbed_slots": sum(s["perturbed_slots"] for s in self.shards),
+            "bytes": sum(s["bytes"] for s in self.shards),
+            "image_bytes": self.bytes_images,
+        }
+        for key in ("town", "weather"):
+            per: dict[str, dict[str, int]] = {}
+            for s in self.shards:
+                row = per.setdefault(s[key], {"episodes": 0, "slots": 0})
+                row["episodes"] += 1
+                row["slots"] += s["slots"]
+            counts[f"per_{key}"] = dict(sorted(per.items()))
+        manifest = {
+            "format": FORMAT,
+            "version": VERSION,
+            "content_hash": content_hash(self.shards),
+            "counts": counts,
+            "image": {"shape": list(self.image_shape), "dtype": "uint8",
+                      "encoding": IMAGE_ENCODING},
+            "fields": {k: {"dtype": v.dtype, "shape": list(v.shape), "doc": v.doc}
+                       for k, v in self.fields.items()},
+            "future_slots": self.future_slots,
+            "shards": self.shards,
+            "config": config,
+            "recipe": recipe,
+        }
+        text = json.dumps(manifest, indent=1, default=_plain) + "\n"
+        _atomic_write(self.folder / MANIFEST, text.encode())
+        return manifest
+
+
+def _plain(obj: Any) -> Any:
+    if hasattr(obj, "tolist"):
+        return obj.tolist()
+    return str(obj)
+
+
+# ------------------------------------------------------------------ reading
+
+
+class Dataset:
+    """A dataset folder, validated on open, streamed shard by shard.
+
+    Parameters
+    ----------
+    folder : Path
+        Holds ``manifest.json`` and the shards.
+    verify : bool
+        Also hash every shard now (one read of the set; fails before training starts
+        rather than mid-epoch). Each shard's hash is checked again whenever it is read.
+
+    Raises
+    ------
+    DatasetError
+        One line naming the manifest or the shard at fault.
+    """
+
+    def __init__(self, folder: str | os.PathLike[str], verify: bool = True) -> None:
+        self.folder = Path(folder)
+        path = self.folder / MANIFEST
+        if not path.is_file():
+            raise DatasetError(f"no dataset at {self.folder}: {MANIFEST} is missing "
+                               "(an unfinished collection, or the wrong folder)")
+        try:
+            m = json.loads(path.read_text(encoding="utf-8"))
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise DatasetError(f"{path}: unreadable manifest ({exc})") from exc
+        if not isinstance(m, dict) or m.get("format") != FORMAT:
+            raise DatasetError(f"{path}: not a {FORMAT} manifest")
+        if m.get("version") != VERSION:
+            raise DatasetError(f"{path}: format version {m.get('version')!r}, this reader "
+                               f"reads {VERSION}")
+        try:
+            shards = list(m["shards"])
+            self.fields = {k: FieldSpec(v["dtype"], tuple(v["shape"]))
+                           for k, v in m["fields"].items()}
+            self.image_shape = tuple(int(v) for v in m["image"]["shape"])
+            counts = m["counts"]
+            for s in shards:
+                _ = s["file"], s["sha256"], s["bytes"], s["slots"], *(s[k] for k in _IDS)
+        except (KeyError, TypeError, ValueError) as exc:
+            raise DatasetError(f"{path}: malformed manifest (missing or bad {exc})") from exc
+        if content_hash(shards) != m.get("content_hash"):
+            raise DatasetError(f"{path}: content_hash does not match its shard list")
+        if counts.get("episodes") != len(shards) or \
+                counts.get("slots") != sum(s["slots"] for s in shards):
+            raise DatasetError(f"{path}: counts do not match its shard list")
+        for s in shards:
+            f = self.folder / s["file"]
+            if not f.is_file():
+                raise DatasetError(f"shard {f} is missing")
+            if f.stat().st_size != s["bytes"]:
+                raise DatasetError(f"shard {f}: {f.stat().st_size} bytes, manifest says "
+                                   f"{s['bytes']} (truncated or replaced)")
+        self.manifest = m
+        self.shards = shards
+        if verify:
+            self.verify()
+
+    @property
+    def content_hash(self) -> str:
+        return str(self.manifest["content_hash"])
+
+    def __len__(self) -> int:
+        """Number of slots (samples)."""
+        return int(self.manifest["counts"]["slots"])
+
+    def _read(self, i: int) -> bytes:
+        s = self.shards[i]
+        f = self.folder / s["file"]
+        try:
+            data = f.read_bytes()
+        except OSError as exc:
+            raise DatasetError(f"shard {f}: unreadable ({exc.strerror or exc})") from exc
+        if _sha256(data) != s["sha256"]:
+            raise DatasetError(f"shard {f}: sha256 does not match the manifest (corrupt)")
+        return data
+
+    def verify(self) -> None:
+        """Hash every shard against the manifest."""
+        for i in range(len(self.shards)):
+            self._read(i)
+
+    def load_shard(self, i: int) -> dict[str, Any]:
+        """Shard ``i`` checked and parsed: field arrays ``[n, ...]``, ``png`` and
+        ``png_offsets`` (frames still encoded), and its ids."""
+        s = self.shards[i]
+        f = self.folder / s["file"]
+        try:
+            with np.load(io.BytesIO(self._read(i)), allow_pickle=False) as z:
+                arrays = {k: z[k] for k in z.files}
+        except (ValueError, OSError, zipfile.BadZipFile) as exc:
+            raise DatasetError(f"shard {f}: unreadable ({exc})") from exc
+        n = s["slots"]
+        for name, spec in self.fields.items():
+            a = arrays.get(name)
+            if a is None or a.dtype != np.dtype(spec.dtype) or a.shape != (n, *spec.shape):
+                got = "missing" if a is None else f"{a.dtype} {a.shape}"
+                raise DatasetError(f"shard {f}: field {name!r} is {got}, manifest says "
+                                   f"{spec.dtype} {(n, *spec.shape)}")
+        offsets = arrays.get("png_offsets")
+        if offsets is None or offsets.shape != (n + 1,) or "png" not in arrays \
+                or offsets[-1] != arrays["png"].size:
+            raise DatasetError(f"shard {f}: frame index does not match its frames")
+        arrays.update({k: s[k] for k in _IDS})
+        return arrays
+
+    def samples(self, shuffle: bool = False, seed: int = 0, mix: int = 4) -> Iterator[dict]:
+        """Stream samples; with ``shuffle``, shards in random order and slots shuffled
+        across ``mix`` shards at a time (only those shards' encoded frames in memory).
+
+        Output
+        ------
+        : dict per slot: ``image`` ``[H, W, 3]`` uint8, each field of :func:`slot_fields`
+          (one slot's array), ``town`` and ``weather`` (str), ``route``, ``episode`` (int),
+          ``slot`` (index in its episode).
+        """
+        rng = np.random.default_rng(seed)
+        order = rng.permutation(len(self.shards)) if shuffle else np.arange(len(self.shards))
+        group = max(int(mix), 1) if shuffle else 1
+        for g in range(0, len(order), group):
+            loaded = [self.load_shard(int(i)) for i in order[g:g + group]]
+            index = [(j, t) for j, sh in enumerate(loaded)
+                     for t in range(len(sh["png_offsets"]) - 1)]
+            if shuffle:
+                index = [index[i] for i in rng.permutation(len(index))]
+            for j, t in index:
+                sh = loaded[j]
+                o = sh["png_offsets"]
+                sample = {"image": decode_image(sh["png"][o[t]:o[t + 1]])}
+                sample.update({k: sh[k][t] for k in self.fields})
+                sample.update({k: sh[k] for k in _IDS})
+                sample["slot"] = t
+                yield sample
+
+    def batches(self, batch_size: int, shuffle: bool = False, seed: int = 0, mix: int = 4,
+                drop_last: bool = False) -> Iterator[dict[str, np.ndarray]]:
+        """Stream batches of :meth:`samples`: each key stacked along a new first axis
+        (``image`` ``[B, H, W, 3]`` uint8, ``town`` ``[B]`` str, ...)."""
+        if batch_size < 1:
+            raise ValueError(f"batch_size must be >= 1, got {batch_size}")
+        chunk: list[dict[str, Any]] = []
+        for sample in self.samples(shuffle=shuffle, seed=seed, mix=mix):
+            chunk.append(sample)
+            if len(chunk) == batch_size:
+                yield _stack(chunk)
+                chunk = []
+        if chunk and not drop_last:
+            yield _stack(chunk)
+
+
+def _stack(samples: list[dict[str, Any]]) -> dict[str, np.ndarray]:
+    return {k: np.stack([s[k] for s in samples]) if isinstance(samples[0][k], np.ndarray)
+            else np.asarray([s[k] for s in samples]) for k in samples[0]}
