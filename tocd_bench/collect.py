@@ -36,7 +36,7 @@ from omegaconf import DictConfig, OmegaConf
 from tocd_bench.base import Action, Agent, Delay, EdgeObservation, World
 from tocd_bench.config.schema import CollectConfig, PerturbConfig
 from tocd_bench.dataset import MANIFEST, DatasetError, DatasetWriter
-from tocd_bench.loop import episode_seed
+from tocd_bench.loop import episode_end, episode_seed
 from tocd_bench.results import collect_versions, git_commit
 from tocd_bench.runner import Job, build_plugins, run_job, to_dataclass
 from tocd_bench.score import ScoreConfig, ScoreTracker
@@ -169,14 +169,8 @@ def drive_episode(
         slot += 1
         if on_slot is not None:
             on_slot()
-        if terminated:
-            completed = True
-            break
-        if reason is not None or truncated:
-            reason = reason or "truncated"
-            break
-        if slot == cc.max_slots:
-            reason = "max_slots"
+        completed, reason = episode_end(terminated, truncated, reason, slot, cc.max_slots)
+        if completed or reason is not None:
             break
     arrays = {k: np.asarray(v) for k, v in cols.items()}
     result = tracker.finish(completed, reason)

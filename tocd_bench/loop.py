@@ -46,6 +46,23 @@ def episode_seed(base: int, town: str, route: int, weather: str, repetition: int
     return int.from_bytes(hashlib.sha256(key).digest()[:8], "little") >> 1
 
 
+def episode_end(
+    terminated: bool, truncated: bool, reason: str | None, slots: int, max_slots: int | None
+) -> tuple[bool, str | None]:
+    """After a world step: ``(completed, reason)``; the episode goes on while both are unset.
+
+    The world's goal counts first, then the score's termination (deviation, blocked,
+    timeout), then a world truncation, then the ``max_slots`` budget.
+    """
+    if terminated:
+        return True, None
+    if reason is not None:
+        return False, reason
+    if truncated:
+        return False, "truncated"
+    return False, "max_slots" if slots == max_slots else None
+
+
 def check_pairing(codec: Codec, agent: Agent, codec_name: str, agent_name: str) -> None:
     """Refuse, before any episode, an agent that needs what the codec cannot deliver."""
     deliverable = {codec.delivers, "privileged"}
@@ -190,7 +207,6 @@ class ClosedLoop:
         newest_sent = -1
         action = Action(brake=1.0)  # until the first command arrives
         reason: str | None = None
-        completed = False
         slot = 0
         while True:
             obs_now: Observation = obs
@@ -259,14 +275,8 @@ class ClosedLoop:
             slot += 1
             if on_slots is not None and slot % 100 == 0:
                 on_slots(100)
-            if terminated:
-                completed = True
-                break
-            if reason is not None or truncated:
-                reason = reason or "truncated"
-                break
-            if slot == self.max_slots:
-                reason = "max_slots"
+            completed, reason = episode_end(terminated, truncated, reason, slot, self.max_slots)
+            if completed or reason is not None:
                 break
         if on_slots is not None:
             on_slots(slot % 100)
