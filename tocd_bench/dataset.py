@@ -34,7 +34,6 @@ import hashlib
 import io
 import json
 import os
-import tempfile
 import zipfile
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
@@ -42,6 +41,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from tocd_bench.results import atomic_write
 
 FORMAT = "tocd-bench-dataset"
 VERSION = 1
@@ -151,20 +152,6 @@ def content_hash(shards: Sequence[dict[str, Any]]) -> str:
     return _sha256("".join(f"{s['file']} {s['sha256']}\n" for s in shards).encode())
 
 
-def _atomic_write(path: Path, data: bytes) -> None:
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        os.chmod(tmp, 0o644)  # a dataset is for sharing (mkstemp makes 0600)
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
-
-
 def _zip_arrays(arrays: dict[str, np.ndarray]) -> bytes:
     """An ``.npz`` (stored, not deflated: the frames are PNG already) with fixed timestamps."""
     buffer = io.BytesIO()
@@ -251,7 +238,7 @@ class DatasetWriter:
         data = _zip_arrays({"png": np.frombuffer(b"".join(blobs), np.uint8),
                             "png_offsets": offsets, **out})
         name = f"shard-{len(self.shards):05d}.npz"
-        _atomic_write(self.folder / name, data)
+        atomic_write(self.folder / name, data)
         self.bytes_images += int(offsets[-1])
         entry = {"file": name, "sha256": _sha256(data), "bytes": len(data), "slots": n,
                  "perturbed_slots": int(out["perturbed"].sum()), **ids}
@@ -289,7 +276,7 @@ class DatasetWriter:
             "recipe": recipe,
         }
         text = json.dumps(manifest, indent=1, default=_plain) + "\n"
-        _atomic_write(self.folder / MANIFEST, text.encode())
+        atomic_write(self.folder / MANIFEST, text.encode())
         return manifest
 
 

@@ -163,29 +163,35 @@ def _finite(obj: Any) -> Any:
     return obj
 
 
-def write_record(folder: str | os.PathLike[str], record: dict[str, Any]) -> Path:
-    """Write ``record`` to ``folder/record.json`` atomically; returns the file path.
+def atomic_write(path: str | os.PathLike[str], data: bytes) -> Path:
+    """Write ``data`` to ``path`` atomically; returns the path.
 
-    The JSON goes to a temporary file in the same folder, is flushed to disk, and
-    replaces the target in one ``os.replace``: a reader sees the old file or the
-    new one, never a part; a failure leaves no temporary file behind.
+    The bytes go to a temporary file in the same folder, are flushed to disk, and
+    replace the target in one ``os.replace``: a reader sees the old file or the new
+    one, never a part; a failure leaves no temporary file behind.
     """
-    folder = Path(folder)
-    folder.mkdir(parents=True, exist_ok=True)
-    target = folder / RECORD_NAME
-    fd, tmp = tempfile.mkstemp(dir=folder, prefix=f".{RECORD_NAME}.", suffix=".tmp")
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
     try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            plain = json.loads(json.dumps(record, default=_jsonable))
-            json.dump(_finite(plain), f, indent=1, allow_nan=False)
-            f.write("\n")
+        os.chmod(tmp, 0o644)  # results and datasets are for sharing (mkstemp makes 0600)
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
             f.flush()
             os.fsync(f.fileno())
-        os.replace(tmp, target)
+        os.replace(tmp, path)
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
-    return target
+    return path
+
+
+def write_record(folder: str | os.PathLike[str], record: dict[str, Any]) -> Path:
+    """Write ``record`` to ``folder/record.json`` atomically; returns the file path."""
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    plain = json.loads(json.dumps(record, default=_jsonable))
+    text = json.dumps(_finite(plain), indent=1, allow_nan=False) + "\n"
+    return atomic_write(folder / RECORD_NAME, text.encode("utf-8"))
 
 
 def make_record(

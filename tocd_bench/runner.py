@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import io
 import os
 import time
 from collections.abc import Callable
@@ -17,7 +18,7 @@ from tocd_bench.base import Delay, World
 from tocd_bench.errors import one_line
 from tocd_bench.link import DigitalLink, LinkConfig
 from tocd_bench.loop import ClosedLoop
-from tocd_bench.results import make_record, write_record
+from tocd_bench.results import atomic_write, make_record, write_record
 from tocd_bench.score import ScoreConfig
 
 
@@ -159,10 +160,9 @@ def _write(job: Job, cfg: DictConfig, hydra_cfg: Any, error: str | None, started
     out, frames = job.out, job.frames
     if frames:
         out.mkdir(parents=True, exist_ok=True)
-        tmp = out / ".frames.npz.tmp"
-        with open(tmp, "wb") as f:
-            np.savez_compressed(f, **frames)
-        os.replace(tmp, out / "frames.npz")
+        buffer = io.BytesIO()
+        np.savez_compressed(buffer, **frames)
+        atomic_write(out / "frames.npz", buffer.getvalue())
     record = make_record(
         kind=job.kind, status="failed" if error else "ok", error=error,
         config=OmegaConf.to_container(cfg, resolve=True), choices=job.choices,
