@@ -1,0 +1,375 @@
+"""The TGCP network (TCP, Wu et al. 2022) sized for a CPU, its losses and its Beta action head.
+
+Tensors in, tensors out: no controller state, no device placement, no I/O. The agent plugin owns
+the PID controller on the waypoints, the branch fusion (lambda_c) and moving frames to tensors.
+
+Action convention of the control branch: two Beta-distributed actions per step, index 0 the
+steer and index 1 the acceleration, both sampled in [0, 1] and mapped affinely to [-1, 1]
+(acceleration > 0 is throttle, < 0 is brake, as TCP).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+N_COMMANDS = 4  # CARLA RoadOption 1 LEFT, 2 RIGHT, 3 STRAIGHT, 4 LANEFOLLOW
+N_ACTIONS = 2  # steer, acceleration
+
+
+@dataclass
+class TgcpNetConfig:
+    """Sizes of the TGCP network; every layer size is derived from these fields.
+
+    Parameters
+    ----------
+    image_height, image_width : int
+        Camera frame size [px]; the network accepts only this size.
+    channels : tuple[int, ...]
+        Output channels of each conv stage (3x3 conv + BatchNorm + ReLU).
+    strides : tuple[int, ...]
+        Stride of each conv stage, same length as ``channels``.
+    min_feature_size : int
+        Smallest allowed side of the final feature map [cells]; attention needs a grid.
+    measurement_dim : int
+        Width of the measurement embedding (speed, command one-hot, target point).
+    feature_dim : int
+        Width of the joint trajectory/control features and of both GRU hidden states.
+    head_dim : int
+        Hidden width of the small MLP heads (speed, value, policy, attention).
+    n_waypoints : int
+        Future waypoints decoded by the trajectory branch (ego frame, one per GRU step).
+    n_future_ctrl : int
+        Future control steps after the current one (l_p); needs ``<= n_waypoints`` because
+        step k attends with the k-th trajectory hidden state.
+    speed_scale : float
+        Speed normalisation [m/s] for the measurement encoder.
+    target_scale : float
+        Position normalisation [m] for the target point and waypoint inputs.
+    """
+
+    image_height: int = 96
+    image_width: int = 256
+    channels: tuple[int, ...] = (32, 48, 64, 96, 128)
+    strides: tuple[int, ...] = (2, 2, 2, 2, 1)
+    min_feature_size: int = 2
+    measurement_dim: int = 128
+    feature_dim: int = 256
+    head_dim: int = 128
+    n_waypoints: int = 4
+    n_future_ctrl: int = 4
+    speed_scale: float = 10.0  # [m/s]
+    target_scale: float = 20.0  # [m]
+
+    def feature_size(self) -> tuple[int, int]:
+        """Height and width of the encoder's final feature map [cells]."""
+        h, w = self.image_height, self.image_width
+        for s in self.strides:
+            # 3x3 conv, padding 1: out = floor((n - 1) / s) + 1
+            h, w = (h - 1) // s + 1, (w - 1) // s + 1
+        return h, w
+
+    def validate(self) -> None:
+        """Raise a one-line ``ValueError`` for an inconsistent config."""
+        if len(self.channels) != len(self.strides) or not self.channels:
+            raise ValueError(f"channels {self.channels} and strides {self.strides} must be "
+                             "non-empty and of equal length")
+        h, w = self.feature_size()
+        if min(h, w) < self.min_feature_size:
+            raise ValueError(f"image {self.image_height}x{self.image_width} is too small for the "
+                             f"encoder: feature map {h}x{w} < {self.min_feature_size} cells")
+        if not 1 <= self.n_future_ctrl <= self.n_waypoints:
+            raise ValueError(f"need 1 <= n_future_ctrl ({self.n_future_ctrl}) <= n_waypoints "
+                             f"({self.n_waypoints})")
+
+
+@dataclass
+class TgcpLossWeights:
+    """Weights of the TCP loss terms (paper defaults) and the Beta target clamp.
+
+    ``total = traj * (L_wp + feat * L_feat_traj)
+    + ctrl * (L_ctrl + ctrl_future * L_ctrl_future + feat * L_feat_ctrl)
+    + aux * (value * L_value + speed * L_speed)``.
+    """
+
+    traj: float = 1.0
+    ctrl: float = 1.0
+    ctrl_future: float = 1.0
+    aux: float = 1.0
+    feat: float = 0.05
+    value: float = 0.001
+    speed: float = 0.05
+    beta_eps: float = 0.01  # expert actions mapped to [0, 1] are clamped to (eps, 1 - eps)
+
+
+def _mlp(n_in: int, n_hidden: int, n_out: int) -> nn.Sequential:
+    return nn.Sequential(nn.Linear(n_in, n_hidden), nn.ReLU(inplace=True),
+                         nn.Linear(n_hidden, n_out))
+
+
+class ImageEncoder(nn.Module):
+    """Strided conv stack: frame -> feature map and its spatial mean.
+
+    Input
+    -----
+    image : [B, 3, H, W], float32 in [0, 1]
+
+    Output
+    ------
+    fmap : [B, C, h, w], float32 with ``C = channels[-1]`` and ``(h, w) = cfg.feature_size()``
+    pooled : [B, C], float32
+    """
+
+    def __init__(self, cfg: TgcpNetConfig):
+        super().__init__()
+        layers: list[nn.Module] = []
+        c_in = 3
+        for c_out, s in zip(cfg.channels, cfg.strides, strict=True):
+            layers += [nn.Conv2d(c_in, c_out, 3, stride=s, padding=1, bias=False),
+                       nn.BatchNorm2d(c_out), nn.ReLU(inplace=True)]
+            c_in = c_out
+        self.net = nn.Sequential(*layers)
+
+    def forward(self, image: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        fmap = self.net(image)
+        return fmap, fmap.mean(dim=(2, 3))
+
+
+class SpatialAttention(nn.Module):
+    """Softmax weights over the feature-map cells from a query vector, and the attended feature.
+
+    Input
+    -----
+    query : [B, n_query], float32
+    fmap : [B, C, h, w], float32
+
+    Output
+    ------
+    attended : [B, C], float32 (attention-weighted sum over the h*w cells)
+    """
+
+    def __init__(self, n_query: int, n_hidden: int, n_cells: int):
+        super().__init__()
+        self.logits = _mlp(n_query, n_hidden, n_cells)
+
+    def forward(self, query: torch.Tensor, fmap: torch.Tensor) -> torch.Tensor:
+        weights = torch.softmax(self.logits(query), dim=1)  # [B, h*w]
+        return torch.einsum("bcn,bn->bc", fmap.flatten(2), weights)
+
+
+class TgcpNet(nn.Module):
+    """TCP's two-branch network: GRU waypoint decoder and trajectory-guided control GRU.
+
+    Parameters
+    ----------
+    cfg : TgcpNetConfig
+        Sizes; validated here (``ValueError`` when inconsistent).
+
+    Input
+    -----
+    image : [B, 3, H, W], uint8 in [0, 255] or float in [0, 1]
+        Camera frame (RGB), H, W as in the config.
+    speed : [B], float
+        Ego speed [m/s].
+    command : [B], int64
+        Navigation command, CARLA RoadOption 1..4.
+    target_point : [B, 2], float
+        Next route node in the ego frame [m] (x forward, y right).
+
+    Output
+    ------
+    dict of float32 tensors:
+        ``waypoints`` [B, n_waypoints, 2]: future ego positions [m], ego frame;
+        ``alpha``, ``beta`` [B, 1 + n_future_ctrl, 2]: Beta parameters (> 1) of (steer,
+        acceleration) in [0, 1], step 0 is the current slot, step k the k-th future slot;
+        ``speed`` [B]: predicted current speed [m/s];
+        ``value_traj``, ``value_ctrl`` [B]: value predictions of the two branches;
+        ``traj_feature`` [B, feature_dim]: trajectory feature r^traj;
+        ``ctrl_features`` [B, 1 + n_future_ctrl, feature_dim]: control features r^ctrl;
+        ``traj_hidden`` [B, n_waypoints, feature_dim]: trajectory GRU states.
+    """
+
+    def __init__(self, cfg: TgcpNetConfig):
+        super().__init__()
+        cfg.validate()
+        self.cfg = cfg
+        c = cfg.channels[-1]
+        h, w = cfg.feature_size()
+        d, m, k = cfg.feature_dim, cfg.measurement_dim, cfg.head_dim
+        n_beta = 2 * N_ACTIONS
+
+        self.encoder = ImageEncoder(cfg)
+        self.measurements = _mlp(1 + N_COMMANDS + 2, m, m)
+        self.speed_head = _mlp(c, k, 1)
+
+        self.join_traj = nn.Sequential(_mlp(c + m, d, d), nn.ReLU(inplace=True))
+        self.value_traj = _mlp(d, k, 1)
+        # input: current waypoint and target point, both scaled by target_scale
+        self.decoder_traj = nn.GRUCell(2 + 2, d)
+        self.output_traj = _mlp(d, k, 2)
+
+        self.init_att = SpatialAttention(m, k, h * w)
+        self.join_ctrl = nn.Sequential(_mlp(c + m, d, d), nn.ReLU(inplace=True))
+        self.value_ctrl = _mlp(d, k, 1)
+        self.policy_head = _mlp(d, k, n_beta)
+        # input: previous control feature and its Beta parameters (TCP feeds mu and sigma)
+        self.decoder_ctrl = nn.GRUCell(d + n_beta, d)
+        self.wp_att = SpatialAttention(2 * d, k, h * w)
+        self.merge = _mlp(d + c, d, d)
+        self.output_ctrl = _mlp(d, d, d)
+
+    def forward(self, image: torch.Tensor, speed: torch.Tensor, command: torch.Tensor,
+                target_point: torch.Tensor) -> dict[str, torch.Tensor]:
+        cfg = self.cfg
+        expected = (3, cfg.image_height, cfg.image_width)
+        if image.dim() != 4 or tuple(image.shape[1:]) != expected:
+            raise ValueError(f"image shape {tuple(image.shape)} != [B, 3, {cfg.image_height}, "
+                             f"{cfg.image_width}]")
+        if command.dtype.is_floating_point:
+            raise ValueError(f"command must be an integer tensor, got {command.dtype}")
+        if bool(((command < 1) | (command > N_COMMANDS)).any()):
+            raise ValueError(f"command values must be RoadOption 1..{N_COMMANDS}")
+        x = image.float() / 255.0 if image.dtype == torch.uint8 else image.float()
+        speed = speed.float().reshape(-1)
+        target_point = target_point.float()
+        tp = target_point / cfg.target_scale
+
+        fmap, pooled = self.encoder(x)
+        meas = self.measurements(torch.cat(
+            [speed[:, None] / cfg.speed_scale, F.one_hot(command - 1, N_COMMANDS).float(), tp], 1))
+        out: dict[str, torch.Tensor] = {"speed": self.speed_head(pooled).squeeze(1)}
+
+        j_traj = self.join_traj(torch.cat([pooled, meas], 1))
+        out["traj_feature"] = j_traj
+        out["value_traj"] = self.value_traj(j_traj).squeeze(1)
+        wp = torch.zeros_like(tp)
+        hid = j_traj
+        waypoints, traj_hidden = [], []
+        for _ in range(cfg.n_waypoints):
+            hid = self.decoder_traj(torch.cat([wp / cfg.target_scale, tp], 1), hid)
+            wp = wp + self.output_traj(hid)
+            waypoints.append(wp)
+            traj_hidden.append(hid)
+        out["waypoints"] = torch.stack(waypoints, 1)
+        out["traj_hidden"] = torch.stack(traj_hidden, 1)
+
+        feat = self.join_ctrl(torch.cat([self.init_att(meas, fmap), meas], 1))
+        out["value_ctrl"] = self.value_ctrl(feat).squeeze(1)
+        params = self.policy_head(feat)
+        features, all_params = [feat], [params]
+        hid = torch.zeros_like(feat)
+        for i in range(cfg.n_future_ctrl):
+            hid = self.decoder_ctrl(torch.cat([feat, _beta_params(params)], 1), hid)
+            attended = self.wp_att(torch.cat([hid, traj_hidden[i]], 1), fmap)
+            feat = feat + self.output_ctrl(self.merge(torch.cat([hid, attended], 1)))
+            params = self.policy_head(feat)
+            features.append(feat)
+            all_params.append(params)
+        ab = _beta_params(torch.stack(all_params, 1))
+        out["alpha"], out["beta"] = ab[..., :N_ACTIONS], ab[..., N_ACTIONS:]
+        out["ctrl_features"] = torch.stack(features, 1)
+        return out
+
+
+def _beta_params(raw: torch.Tensor) -> torch.Tensor:
+    # softplus + 1 keeps both parameters > 1: a unimodal Beta whose mode exists
+    return F.softplus(raw) + 1.0
+
+
+def beta_to_action(alpha: torch.Tensor, beta: torch.Tensor, kind: str = "mean") -> torch.Tensor:
+    """Point estimate of Beta-distributed actions, mapped from [0, 1] to [-1, 1].
+
+    Input
+    -----
+    alpha, beta : [..., 2], float, > 0
+        Beta parameters of (steer, acceleration).
+    kind : str
+        ``"mean"`` (alpha / (alpha + beta)) or ``"mode"`` ((alpha - 1) / (alpha + beta - 2),
+        falling back to the mean where both are too close to 1 for a stable mode).
+
+    Output
+    ------
+    [..., 2], float in [-1, 1]: steer (> 0 right) and acceleration (> 0 throttle, < 0 brake).
+    """
+    mean = alpha / (alpha + beta)
+    if kind == "mean":
+        u = mean
+    elif kind == "mode":
+        denom = alpha + beta - 2.0
+        ok = (alpha > 1.0) & (beta > 1.0) & (denom > 1e-3)
+        u = torch.where(ok, (alpha - 1.0) / denom.clamp_min(1e-3), mean)
+    else:
+        raise ValueError(f"kind must be 'mean' or 'mode', got {kind!r}")
+    return 2.0 * u.clamp(0.0, 1.0) - 1.0
+
+
+def _beta_nll(alpha: torch.Tensor, beta: torch.Tensor, action: torch.Tensor,
+              eps: float) -> torch.Tensor:
+    u = ((action + 1.0) / 2.0).clamp(eps, 1.0 - eps)
+    return -torch.distributions.Beta(alpha, beta).log_prob(u)
+
+
+REQUIRED_TARGETS = ("waypoints", "action", "future_actions", "future_mask", "speed")
+
+
+def tgcp_loss(out: dict[str, torch.Tensor], batch: dict[str, torch.Tensor],
+              weights: TgcpLossWeights | None = None) -> dict[str, torch.Tensor]:
+    """TCP's training loss: waypoint L1, Beta NLL of the expert actions, speed, value, features.
+
+    Input
+    -----
+    out : dict
+        Output of :class:`TgcpNet`.
+    batch : dict
+        Targets. Required: ``waypoints`` [B, n_waypoints, 2] expert future positions [m] (ego
+        frame); ``action`` [B, 2] expert (steer, acceleration) in [-1, 1]; ``future_actions``
+        [B, n_future_ctrl, 2] the same for the next slots; ``future_mask`` [B, n_future_ctrl]
+        bool, False past the episode's end; ``speed`` [B] measured speed [m/s]. Optional:
+        ``value`` [B]; ``traj_feature`` [B, feature_dim]; ``ctrl_features``
+        [B, 1 + n_future_ctrl, feature_dim]. Our expert has no value or latent features
+        (unlike Roach in TCP): those terms are skipped when their keys are absent.
+    weights : TgcpLossWeights or None
+        Defaults to the paper's weights.
+
+    Output
+    ------
+    dict of scalar tensors: ``total`` and the unweighted terms ``wp``, ``ctrl``,
+    ``ctrl_future``, ``speed``, plus ``value``, ``feat_traj``, ``feat_ctrl`` when their targets
+    are present. The Beta NLL is unbounded below, so ``total`` can become negative.
+    """
+    w = weights or TgcpLossWeights()
+    missing = [k for k in REQUIRED_TARGETS if k not in batch]
+    if missing:
+        raise ValueError(f"batch lacks targets {missing}")
+    alpha, beta = out["alpha"], out["beta"]
+    wp_target = batch["waypoints"].float()
+    if wp_target.shape != out["waypoints"].shape:
+        raise ValueError(f"waypoints target {tuple(wp_target.shape)} != prediction "
+                         f"{tuple(out['waypoints'].shape)}")
+    terms = {"wp": F.l1_loss(out["waypoints"], wp_target)}
+    terms["ctrl"] = _beta_nll(alpha[:, 0], beta[:, 0], batch["action"].float(),
+                              w.beta_eps).sum(-1).mean()
+    future = _beta_nll(alpha[:, 1:], beta[:, 1:], batch["future_actions"].float(),
+                       w.beta_eps).sum(-1)  # [B, n_future_ctrl]
+    mask = batch["future_mask"].to(future.dtype)
+    terms["ctrl_future"] = (future * mask).sum() / mask.sum().clamp_min(1.0)
+    terms["speed"] = F.l1_loss(out["speed"], batch["speed"].float())
+
+    traj = terms["wp"]
+    ctrl = terms["ctrl"] + w.ctrl_future * terms["ctrl_future"]
+    aux = w.speed * terms["speed"]
+    if "value" in batch:
+        v = batch["value"].float()
+        terms["value"] = 0.5 * (F.mse_loss(out["value_traj"], v) + F.mse_loss(out["value_ctrl"], v))
+        aux = aux + w.value * terms["value"]
+    if "traj_feature" in batch:
+        terms["feat_traj"] = F.mse_loss(out["traj_feature"], batch["traj_feature"].float())
+        traj = traj + w.feat * terms["feat_traj"]
+    if "ctrl_features" in batch:
+        terms["feat_ctrl"] = F.mse_loss(out["ctrl_features"], batch["ctrl_features"].float())
+        ctrl = ctrl + w.feat * terms["feat_ctrl"]
+    terms["total"] = w.traj * traj + w.ctrl * ctrl + w.aux * aux
+    return terms
