@@ -6,6 +6,7 @@ import json
 
 import numpy as np
 import pytest
+from conftest import one_line_error
 
 from tocd_bench.cli import main
 
@@ -45,8 +46,5 @@ def test_jpeg_over_ofdm_records_ratio_failures_and_timing(tmp_path) -> None:
     ],
 )
 def test_bad_digital_input_gives_one_line_error(tmp_path, capsys, overrides, message) -> None:
-    code = main(["run", *SHORT, *overrides, f"hydra.run.dir={tmp_path}"])
-    err = capsys.readouterr().err.strip()
-    assert code != 0
-    assert len(err.splitlines()) == 1, err
-    assert err.startswith("error: ") and message in err
+    err = one_line_error(capsys, ["run", *SHORT, *overrides, f"hydra.run.dir={tmp_path}"])
+    assert message in err

@@ -7,6 +7,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import one_line_error
 
 from tocd_bench.cli import main
 
@@ -98,13 +99,8 @@ def test_failed_sweep_point_is_recorded_and_the_sweep_goes_on(tmp_path, capsys) 
 )
 def test_bad_input_gives_one_line_error(tmp_path, capsys, overrides, message) -> None:
     args = [a for a in BASE if not a.startswith(tuple(o.split("=")[0] + "=" for o in overrides))]
-    code = main(["run", *args, *overrides, f"hydra.run.dir={tmp_path}"])
-    err = capsys.readouterr().err.strip()
-    assert code != 0
-    assert len(err.splitlines()) == 1, err
-    assert err.startswith("error: ")
+    err = one_line_error(capsys, ["run", *args, *overrides, f"hydra.run.dir={tmp_path}"])
     assert message in err
-    assert "Traceback" not in err
 
 
 def test_failed_job_keeps_the_episodes_it_finished(tmp_path, capsys) -> None:

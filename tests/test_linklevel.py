@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import one_line_error
 
 from tocd_bench.cli import main
 from tocd_bench.linklevel import PSNR_CAP, psnr, ssim
@@ -134,8 +135,5 @@ def test_snr_sweep_ranks_and_writes_the_figure(tmp_path, capsys) -> None:
     ],
 )
 def test_bad_input_gives_one_line_error(tmp_path, capsys, overrides, message) -> None:
-    code = main(["link", *SMALL, *overrides, f"hydra.run.dir={tmp_path}"])
-    err = capsys.readouterr().err.strip()
-    assert code != 0
-    assert len(err.splitlines()) == 1, err
-    assert err.startswith("error: ") and message in err
+    err = one_line_error(capsys, ["link", *SMALL, *overrides, f"hydra.run.dir={tmp_path}"])
+    assert message in err

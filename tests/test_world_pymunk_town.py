@@ -201,15 +201,21 @@ def _aim_at(w: PymunkTown, target: np.ndarray, heading_of_target: float, back: f
     w._ego_prev = np.array(w.ego.body.position)
 
 
+def full_throttle(w: PymunkTown, slots: int) -> tuple[list[str], dict]:
+    """Drive straight at full throttle; the kinds of every event and the last info."""
+    kinds = []
+    for _ in range(slots):
+        _, _, _, _, info = w.step(Action(0.0, 1.0, 0.0))
+        kinds += [e.kind for e in info["step"].events]
+    return kinds, info
+
+
 def test_collision_with_parked_car_is_one_event_and_blocks():
     w = make(n_vehicles=0, n_pedestrians=0)
     w.reset(0, {"town": "test_town08", "route": 0, "weather": "ClearNoon"})
     tr = w.traffic
     _aim_at(w, tr.parked_xy[0], float(tr.parked_heading[0]), 10.0)
-    kinds = []
-    for _ in range(100):
-        _, _, _, _, info = w.step(Action(0.0, 1.0, 0.0))
-        kinds += [e.kind for e in info["step"].events]
+    kinds, info = full_throttle(w, 100)
     assert kinds.count("collision_static") == 1
     gap = np.linalg.norm(np.array(info["step"].position) - tr.parked_xy[0])
     assert gap > 4.0  # pymunk kept the ego out of the parked car
@@ -220,10 +226,7 @@ def test_collision_with_vehicle():
     w.reset(0, {"town": "test_town08", "route": 0, "weather": "ClearNoon"})
     tr = w.traffic
     _aim_at(w, tr.v_xy[0], float(tr.v_heading[0]), 7.0)
-    kinds = []
-    for _ in range(60):
-        _, _, _, _, info = w.step(Action(0.0, 1.0, 0.0))
-        kinds += [e.kind for e in info["step"].events]
+    kinds, _ = full_throttle(w, 60)
     assert "collision_vehicle" in kinds
 
 
@@ -276,10 +279,7 @@ def test_collision_with_pedestrian():
     w.reset(0, {"town": "test_town06", "route": 0, "weather": "ClearNoon"})
     tr = w.traffic
     _aim_at(w, tr.p_xy[0], float(tr.p_heading[0]), 8.0)
-    kinds = []
-    for _ in range(60):
-        _, _, _, _, info = w.step(Action(0.0, 1.0, 0.0))
-        kinds += [e.kind for e in info["step"].events]
+    kinds, _ = full_throttle(w, 60)
     assert kinds.count("collision_pedestrian") == 1
 
 
