@@ -14,9 +14,12 @@ import abc
 import sys
 from collections.abc import Callable
 from dataclasses import dataclass, field
-from typing import Any, ClassVar, Literal
+from typing import TYPE_CHECKING, Any, ClassVar, Literal
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from tocd_bench.training import Trainable
 
 
 @dataclass
@@ -54,6 +57,14 @@ class Plugin(abc.ABC):  # noqa: B024 - a common base, the kinds add the abstract
     def label(self) -> str:
         """How records and tables name this plugin; one with several backends says which ran."""
         return self.cfg.name
+
+    def trainable(self, peers: dict[str, Plugin]) -> Trainable | None:
+        """What ``tocd-bench train`` fits for this plugin, or ``None`` (nothing to train).
+
+        ``peers`` are the job's plugins by kind (a codec trained over the channel reads
+        ``peers["channel"]``). See :class:`tocd_bench.training.Trainable`.
+        """
+        return None
 
 
 # --------------------------------------------------------------------------- world

@@ -14,7 +14,7 @@ import sys
 import typer
 from typer.exceptions import TyperException
 
-from tocd_bench.commands import calibrate, collect, link, new, plugins, run, table
+from tocd_bench.commands import calibrate, collect, link, new, plugins, run, table, train
 
 app = typer.Typer(
     name="tocd-bench",
@@ -24,7 +24,7 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
 )
 
-for module in (run, link, collect, table, plugins, new, calibrate):
+for module in (run, link, collect, train, table, plugins, new, calibrate):
     module.register(app)
 
 

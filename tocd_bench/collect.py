@@ -37,6 +37,7 @@ from tocd_bench.base import Action, Agent, Delay, EdgeObservation, World
 from tocd_bench.config.schema import CollectConfig, PerturbConfig
 from tocd_bench.dataset import MANIFEST, DatasetError, DatasetWriter
 from tocd_bench.loop import episode_end, episode_seed
+from tocd_bench.progress import progress_bar
 from tocd_bench.results import collect_versions, git_commit
 from tocd_bench.runner import Job, build_plugins, run_job, to_dataclass
 from tocd_bench.score import ScoreConfig, ScoreTracker
@@ -244,7 +245,8 @@ def _collect(cfg: DictConfig, job: Job) -> None:
                            "pick another collect.out")
     started = time.perf_counter()
     slots = 0
-    with _progress(job.progress) as progress:
+    with progress_bar(job.progress, "episodes · {task.fields[frames]} frames · "
+                      "{task.fields[rate]:>5.0f} frames/s") as progress:
         task = progress.add_task(f"collect · {names['agent']}", total=len(plan), rate=0.0,
                                  frames=0)
 
@@ -292,13 +294,3 @@ def _closing_note(show: bool, folder: Path, manifest: dict[str, Any], wall: floa
         f"({c['perturbed_slots']} perturbed) in {wall:.1f} s = {c['slots'] / max(wall, 1e-9):.0f} "
         f"frames/s; {c['bytes'] / 1e6:.1f} MB ({per_frame / 1e3:.1f} KB/frame); "
         f"content hash {manifest['content_hash'][:16]}", highlight=False)
-
-
-def _progress(show: bool) -> Any:
-    from rich.console import Console
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
-
-    columns = (TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
-               TextColumn("episodes · {task.fields[frames]} frames · "
-                          "{task.fields[rate]:>5.0f} frames/s"), TimeElapsedColumn())
-    return Progress(*columns, console=Console(stderr=True), disable=not show, transient=False)

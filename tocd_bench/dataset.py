@@ -396,9 +396,23 @@ class Dataset:
         arrays.update({k: s[k] for k in _IDS})
         return arrays
 
-    def samples(self, shuffle: bool = False, seed: int = 0, mix: int = 4) -> Iterator[dict]:
+    def read_fields(self, i: int, names: Sequence[str]) -> dict[str, np.ndarray]:
+        """Some per-slot arrays of shard ``i``, read without its frames or a hash check
+        (for planning a selection over a whole set; :meth:`load_shard` checks the hash)."""
+        f = self.folder / self.shards[i]["file"]
+        try:
+            with np.load(f, allow_pickle=False) as z:
+                return {k: z[k] for k in names}
+        except (ValueError, OSError, KeyError, zipfile.BadZipFile) as exc:
+            raise DatasetError(f"shard {f}: unreadable ({exc})") from exc
+
+    def samples(self, shuffle: bool = False, seed: int = 0, mix: int = 4,
+                skip: int = 0, selection: Sequence[np.ndarray] | None = None) -> Iterator[dict]:
         """Stream samples; with ``shuffle``, shards in random order and slots shuffled
         across ``mix`` shards at a time (only those shards' encoded frames in memory).
+        The first ``skip`` samples of that order are passed over without decoding
+        (resuming mid-epoch). ``selection`` (one array of slot indices per shard) streams
+        only those slots.
 
         Output
         ------
@@ -410,11 +424,18 @@ class Dataset:
         order = rng.permutation(len(self.shards)) if shuffle else np.arange(len(self.shards))
         group = max(int(mix), 1) if shuffle else 1
         for g in range(0, len(order), group):
-            loaded = [self.load_shard(int(i)) for i in order[g:g + group]]
-            index = [(j, t) for j, sh in enumerate(loaded)
-                     for t in range(len(sh["png_offsets"]) - 1)]
+            members = [int(i) for i in order[g:g + group]]
+            # the shuffle needs only the manifest's slot counts: skipped groups are not read
+            index = [(j, int(t)) for j, i in enumerate(members)
+                     for t in (range(self.shards[i]["slots"]) if selection is None
+                               else selection[i])]
             if shuffle:
                 index = [index[i] for i in rng.permutation(len(index))]
+            if skip >= len(index):
+                skip -= len(index)
+                continue
+            index, skip = index[skip:], 0
+            loaded = [self.load_shard(i) for i in members]
             for j, t in index:
                 sh = loaded[j]
                 o = sh["png_offsets"]
@@ -425,13 +446,16 @@ class Dataset:
                 yield sample
 
     def batches(self, batch_size: int, shuffle: bool = False, seed: int = 0, mix: int = 4,
-                drop_last: bool = False) -> Iterator[dict[str, np.ndarray]]:
+                drop_last: bool = False, skip: int = 0,
+                selection: Sequence[np.ndarray] | None = None
+                ) -> Iterator[dict[str, np.ndarray]]:
         """Stream batches of :meth:`samples`: each key stacked along a new first axis
         (``image`` ``[B, H, W, 3]`` uint8, ``town`` ``[B]`` str, ...)."""
         if batch_size < 1:
             raise ValueError(f"batch_size must be >= 1, got {batch_size}")
         chunk: list[dict[str, Any]] = []
-        for sample in self.samples(shuffle=shuffle, seed=seed, mix=mix):
+        for sample in self.samples(shuffle=shuffle, seed=seed, mix=mix, skip=skip,
+                                   selection=selection):
             chunk.append(sample)
             if len(chunk) == batch_size:
                 yield _stack(chunk)

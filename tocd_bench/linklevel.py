@@ -49,6 +49,7 @@ from tocd_bench.base import Agent, Delay, EdgeObservation, World
 from tocd_bench.config.schema import FramesConfig
 from tocd_bench.link import DigitalLink, LinkConfig
 from tocd_bench.loop import FAILURE_POLICIES, episode_seed
+from tocd_bench.progress import progress_bar
 from tocd_bench.runner import Job, build_plugins, run_job, to_dataclass
 from tocd_bench.transport import Transport, plugin_error
 
@@ -308,7 +309,7 @@ def _link(cfg: DictConfig, job: Job) -> None:
     world = built["world"]
     fc_plan = frame_plan(world, fc)
     total = sum(n for towns in fc_plan.values() for _, n in towns)
-    with _progress(job.progress) as progress:
+    with progress_bar(job.progress, "frames {task.fields[psnr]}") as progress:
         label = f"{names['codec']} · {names['channel']}"
         render = progress.add_task(f"frames ({names['agent']} drives)", total=total, psnr="")
         segments = cached_frames(cfg, world, built["agent"], names, fc,
@@ -400,12 +401,3 @@ def _measure(
 def _nanmean(values: list[float]) -> float | None:
     shown = [v for v in values if not math.isnan(v)]
     return float(np.mean(shown)) if shown else None
-
-
-def _progress(show: bool) -> Any:
-    from rich.console import Console
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
-
-    columns = (TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
-               TextColumn("frames {task.fields[psnr]}"), TimeElapsedColumn())
-    return Progress(*columns, console=Console(stderr=True), disable=not show, transient=False)

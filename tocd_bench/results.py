@@ -113,6 +113,14 @@ RECORD_KINDS: dict[str, RecordKind] = {
             ("block_errors", "blk err"),
         ),
     ),
+    # one row per training run: its last step and validation (tocd_bench.training)
+    "train": RecordKind(
+        metrics=(
+            Metric("val_total", "val loss", 4, higher_is_better=False),
+            Metric("train_total", "train loss", 4, higher_is_better=False),
+            Metric("step", "steps", 0),
+        ),
+    ),
     # one row per episode the expert drove for a dataset (tocd_bench.collect)
     "collect": RecordKind(
         metrics=(

@@ -5,7 +5,7 @@ from __future__ import annotations
 import io
 import os
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -137,22 +137,70 @@ def drive_job(cfg: DictConfig) -> str:
     return run_job(cfg, "drive", {"eval.seed": int(cfg.eval.seed)}, _drive)
 
 
-def _drive(cfg: DictConfig, job: Job) -> None:
-    built = build_plugins(cfg, job)
-    choices = job.choices
-    loop = ClosedLoop(
+def _closed_loop(cfg: DictConfig, built: dict[str, Any]) -> ClosedLoop:
+    return ClosedLoop(
         world=built["world"], codec=built["codec"], channel=built["channel"],
-        agent=built["agent"], names=choices,
+        agent=built["agent"], names={k: str(cfg[k].name) for k in registry.KINDS},
         link=DigitalLink(to_dataclass(LinkConfig, cfg.link)),
         delay=to_dataclass(Delay, cfg.delay),
         failure_policy=cfg.loop.failure_policy,
         score=to_dataclass(ScoreConfig, cfg.score),
         max_slots=cfg.loop.max_slots,
     )
+
+
+def _drive(cfg: DictConfig, job: Job) -> None:
+    built = build_plugins(cfg, job)
+    choices = job.choices
+    workers = int(cfg.eval.workers)
+    if workers < 1:
+        raise ValueError(f"eval.workers must be >= 1, got {workers}")
     plan = episodes_of(cfg, built["world"])
     label = f"{choices['agent']} · {choices['codec']} · {choices['channel']}"
-    _run_plan(loop, plan, int(cfg.eval.seed), job.episodes, job.frames, job.progress, label)
+    if workers == 1:
+        loop = _closed_loop(cfg, built)
+        episodes: Iterator[dict[str, Any]] = (
+            loop.run_episode(**ep, base_seed=int(cfg.eval.seed))
+            for ep in plan)
+    else:
+        episodes = _parallel_episodes(cfg, plan, min(workers, len(plan)))
+    _collect_rows(episodes, len(plan), job.episodes, job.frames, job.progress, label)
     built["world"].close()
+
+
+# The episodes of one job in worker processes: each worker builds the job's plugins once
+# (spawned, so it starts from a clean interpreter, imports drop-in plugins itself and
+# shares no torch/OpenMP state), then drives episodes; rows come back in plan order, so
+# the record is the one a single process writes.
+_WORKER: dict[str, Any] = {}
+
+
+def _worker_init(config: dict[str, Any]) -> None:
+    cfg = OmegaConf.create(config)
+    registry.discover(list(cfg.plugins.paths))
+    built = {kind: registry.create(kind, cfg[kind]) for kind in registry.KINDS}
+    _WORKER.update(loop=_closed_loop(cfg, built), seed=int(cfg.eval.seed))
+
+
+def _worker_episode(ep: dict[str, Any]) -> dict[str, Any]:
+    return _WORKER["loop"].run_episode(**ep, base_seed=_WORKER["seed"])
+
+
+def _parallel_episodes(cfg: DictConfig, plan: list[dict[str, Any]], workers: int
+                       ) -> Iterator[dict[str, Any]]:
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    config = OmegaConf.to_container(cfg, resolve=True)
+    with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
+                             initializer=_worker_init, initargs=(config,)) as pool:
+        futures = [pool.submit(_worker_episode, ep) for ep in plan]
+        try:
+            for future in futures:
+                yield future.result()
+        finally:
+            for future in futures:
+                future.cancel()
 
 
 def _write(job: Job, cfg: DictConfig, hydra_cfg: Any, error: str | None, started: float) -> None:
@@ -177,36 +225,26 @@ def _write(job: Job, cfg: DictConfig, hydra_cfg: Any, error: str | None, started
     write_record(out, record)
 
 
-def _run_plan(
-    loop: ClosedLoop,
-    plan: list[dict[str, Any]],
-    seed: int,
+def _collect_rows(
+    rows: Iterator[dict[str, Any]],
+    total: int,
     episodes: list[dict[str, Any]],
     frames: dict[str, np.ndarray],
     show: bool,
     label: str,
 ) -> None:
-    from rich.console import Console
-    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+    """Append each finished episode's row (its per-frame series into ``frames``) as it
+    arrives, so that a failure keeps the episodes driven before it."""
+    from tocd_bench.progress import progress_bar
 
-    console = Console(stderr=True)
-    columns = (
-        TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn(),
-        TextColumn("episodes · {task.fields[rate]:>6.0f} slots/s · DS {task.fields[ds]}"),
-        TimeElapsedColumn(),
-    )
-    with Progress(*columns, console=console, disable=not show, transient=False) as progress:
-        task = progress.add_task(label, total=len(plan), rate=0.0, ds="-")
+    fields = "episodes · {task.fields[rate]:>6.0f} slots/s · DS {task.fields[ds]}"
+    with progress_bar(show, fields) as progress:
+        task = progress.add_task(label, total=total, rate=0.0, ds="-")
         t0, slots = time.perf_counter(), 0
-
-        def on_slots(n: int) -> None:
-            nonlocal slots
-            slots += n
-            progress.update(task, rate=slots / max(time.perf_counter() - t0, 1e-9))
-
-        for ep in plan:
-            row = loop.run_episode(**ep, base_seed=seed, on_slots=on_slots)
+        for row in rows:
+            slots += int(row.get("slots", 0))
             frames.update({f"{len(episodes)}/{k}": v for k, v in row.pop("frames").items()})
             episodes.append(row)
             mean = sum(e["driving_score"] for e in episodes) / len(episodes)
-            progress.update(task, advance=1, ds=f"{mean:5.1f}")
+            progress.update(task, advance=1, ds=f"{mean:5.1f}",
+                            rate=slots / max(time.perf_counter() - t0, 1e-9))

@@ -56,9 +56,9 @@ class TgcpNetConfig:
     channels: tuple[int, ...] = (32, 48, 64, 96, 128)
     strides: tuple[int, ...] = (2, 2, 2, 2, 1)
     min_feature_size: int = 2
-    measurement_dim: int = 128
-    feature_dim: int = 256
-    head_dim: int = 128
+    measurement_dim: int = 64
+    feature_dim: int = 128
+    head_dim: int = 64
     n_waypoints: int = 4
     n_future_ctrl: int = 4
     speed_scale: float = 10.0  # [m/s]

@@ -3,7 +3,8 @@
 ``tocd-bench run`` composes ``run.yaml`` on :class:`RunConfig` (stored in Hydra's
 ConfigStore as ``run_schema``), ``tocd-bench link`` composes ``link.yaml`` on
 :class:`LinkRunConfig` (``link_schema``), ``tocd-bench collect`` composes ``collect.yaml``
-on :class:`CollectRunConfig` (``collect_schema``). Each schema comes first in its file's
+on :class:`CollectRunConfig` (``collect_schema``), ``tocd-bench train`` composes
+``train.yaml`` on :class:`TrainRunConfig` (``train_schema``). Each schema comes first in its file's
 defaults list, so a typo (``eval.repetition=2``) or a wrong type
 (``delay.uplink=abc``) fails at composition with the key named.
 """
@@ -27,6 +28,7 @@ class EvalConfig:
     weathers: list[str] | None = None  # default: all the world's weathers
     repetitions: int = 3
     seed: int = 0  # base of every episode seed
+    workers: int = 1  # episodes driven in parallel processes (same record as 1)
 
 
 @dataclass
@@ -135,9 +137,46 @@ class CollectRunConfig:
     progress: bool = True  # rich progress bars
 
 
+@dataclass
+class TrainConfig:
+    """Optimisation and bookkeeping of ``tocd-bench train`` (``train.*``)."""
+
+    target: str = "agent"  # the plugin kind whose model is trained
+    data: str | None = None  # dataset folder (tocd-bench collect); required
+    val_data: str | None = None  # held-out dataset folder (test towns); null: no validation
+    epochs: int = 1
+    max_steps: int | None = None  # stop after this many optimiser steps; null: epochs
+    batch_size: int = 32
+    lr: float = 3e-4  # peak learning rate (AdamW)
+    weight_decay: float = 1e-4
+    warmup_steps: int = 200
+    min_lr_ratio: float = 0.05  # cosine decays to lr * this
+    grad_clip: float = 1.0  # max global gradient norm; 0: off
+    mix: int = 8  # shards shuffled together (memory: their encoded frames)
+    log_every: int = 25  # [steps] training rows in curves.csv
+    val_every: int = 500  # [steps] validation (and checkpoint) period
+    val_batches: int | None = 40  # cap on validation batches; null: the whole set
+    threads: int | None = None  # torch intra-op threads; null: torch's default
+    seed: int = 0
+    resume: str | None = None  # a last.pt to continue from
+    out: str | None = None  # output folder; null: the job's Hydra run dir
+
+
+@dataclass
+class TrainRunConfig:
+    world: Any = None
+    codec: Any = None
+    channel: Any = None
+    agent: Any = None
+    train: TrainConfig = field(default_factory=TrainConfig)
+    plugins: PluginsConfig = field(default_factory=PluginsConfig)
+    progress: bool = True  # rich progress bars
+
+
 def store() -> None:
     from hydra.core.config_store import ConfigStore
 
     ConfigStore.instance().store(name="run_schema", node=RunConfig)
     ConfigStore.instance().store(name="link_schema", node=LinkRunConfig)
     ConfigStore.instance().store(name="collect_schema", node=CollectRunConfig)
+    ConfigStore.instance().store(name="train_schema", node=TrainRunConfig)

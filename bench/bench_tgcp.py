@@ -1,0 +1,149 @@
+"""Benchmark: TGCP inference per slot (batch 1 and batched) and training samples per second.
+
+Inference, on real frames of a collected dataset, ``--threads`` torch threads:
+
+- baseline: the network straight from the checkpoint (eager, BatchNorm unfused);
+- agent: :meth:`TgcpAgent.act`, what the closed loop calls each slot (BatchNorm folded,
+  tensors from numpy, waypoint controller, fusion), median and p90 over ``--slots``;
+- batched: the network on batches of 8 and 32 frames, ms per frame.
+
+Training, ``tocd-bench train``'s loss + AdamW step on the agent's default network:
+
+- baseline: reading batches alone (:meth:`Dataset.batches`: shard hash, PNG decode);
+- compute: the training step on one batch held in memory (no data loading);
+- pipeline: :class:`~tocd_bench.training.Trainer`-style streaming with the prefetch
+  thread, i.e. what a training run sustains.
+
+    .venv/bin/python bench/bench_tgcp.py [--data data/val] [--checkpoint PATH] [--steps 40]
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import time
+
+import numpy as np
+import torch
+from omegaconf import OmegaConf
+
+from tocd_bench import registry
+from tocd_bench.base import Delay, EdgeObservation, Measurements
+from tocd_bench.dataset import Dataset
+from tocd_bench.training import prefetch
+
+
+def _ms(samples: list[float]) -> tuple[float, float]:
+    a = np.sort(np.asarray(samples) * 1e3)
+    return float(np.median(a)), float(a[int(0.9 * (len(a) - 1))])
+
+
+def inference(data: Dataset, checkpoint: str | None, threads: int, slots: int) -> None:
+    from tocd_bench_plugins.agents._tgcp_model import TgcpNet, TgcpNetConfig
+
+    from tocd_bench import checkpoint as ckpt
+
+    cfg = {"name": "tgcp", "threads": threads}
+    if checkpoint:
+        cfg["checkpoint"] = checkpoint
+    agent = registry.create("agent", OmegaConf.create(cfg))
+    agent.reset(None)
+    samples = list(itertools.islice(data.samples(), slots))
+    blob = ckpt.load(agent.checkpoint_path, "agent", "tgcp")
+    eager = TgcpNet(TgcpNetConfig(**blob["meta"]["net"]))
+    ckpt.load_weights(eager, blob, agent.checkpoint_path)
+    eager.eval()
+
+    def tensors(batch: list[dict]) -> tuple[torch.Tensor, ...]:
+        return (torch.from_numpy(np.stack([s["image"] for s in batch])).permute(0, 3, 1, 2),
+                torch.tensor([float(s["speed"]) for s in batch]),
+                torch.tensor([int(s["command"]) for s in batch]),
+                torch.from_numpy(np.stack([s["target_point"] for s in batch])))
+
+    times_eager, times_agent = [], []
+    with torch.inference_mode():
+        for s in samples[:10]:
+            eager(*tensors([s]))
+        for s in samples:
+            t0 = time.perf_counter()
+            eager(*tensors([s]))
+            times_eager.append(time.perf_counter() - t0)
+    for s in samples:
+        obs = EdgeObservation(
+            now=0, delay=Delay(), image=s["image"],
+            measurements=Measurements(speed=float(s["speed"]), command=int(s["command"]),
+                                      target_point=s["target_point"],
+                                      timestamp=int(s["timestamp"])))
+        t0 = time.perf_counter()
+        agent.act(obs)
+        times_agent.append(time.perf_counter() - t0)
+    e50, e90 = _ms(times_eager)
+    a50, a90 = _ms(times_agent)
+    print(f"inference, {threads} thread(s), {len(samples)} slots:")
+    print(f"  baseline eager net, batch 1 : median {e50:5.2f} ms  p90 {e90:5.2f} ms")
+    print(f"  agent.act, batch 1          : median {a50:5.2f} ms  p90 {a90:5.2f} ms "
+          f"(target <= 5 ms)")
+    net = agent._net
+    for b in (8, 32):
+        batch = tensors((samples * (b // len(samples) + 1))[:b])
+        with torch.inference_mode():
+            net(*batch)
+            t0 = time.perf_counter()
+            reps = 5
+            for _ in range(reps):
+                net(*batch)
+        per_frame = (time.perf_counter() - t0) / reps / b * 1e3
+        print(f"  batched net, batch {b:2d}       : {per_frame:5.2f} ms per frame")
+
+
+def training(data: Dataset, steps: int, batch_size: int) -> None:
+    from tocd_bench_plugins.agents.tgcp import TgcpConfig, TgcpTraining
+
+    t = TgcpTraining(TgcpConfig())
+    torch.manual_seed(0)
+    model = t.model().train()
+    opt = torch.optim.AdamW(model.parameters(), lr=1e-4)
+
+    def step(batch: dict) -> None:
+        loss = t.loss(model, batch)["total"]
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+
+    t0 = time.perf_counter()
+    batches = list(itertools.islice(data.batches(batch_size, shuffle=True, mix=8), steps))
+    read = len(batches) * batch_size / (time.perf_counter() - t0)
+    step(batches[0])  # warm-up
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        step(batches[0])
+    compute = steps * batch_size / (time.perf_counter() - t0)
+    t0 = time.perf_counter()
+    source = prefetch(data.batches(batch_size, shuffle=True, seed=1, mix=8, drop_last=True))
+    for batch in itertools.islice(source, steps):
+        step(batch)
+    pipeline = steps * batch_size / (time.perf_counter() - t0)
+    print(f"training, batch {batch_size}, {steps} steps, {torch.get_num_threads()} thread(s):")
+    print(f"  baseline batch reading      : {read:6.0f} samples/s")
+    print(f"  compute (batch in memory)   : {compute:6.0f} samples/s")
+    print(f"  pipeline (streamed)         : {pipeline:6.0f} samples/s")
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--data", default="data/val", help="a tocd-bench collect dataset")
+    parser.add_argument("--checkpoint", default=None, help="default: the shipped one")
+    parser.add_argument("--slots", type=int, default=300)
+    parser.add_argument("--steps", type=int, default=40)
+    parser.add_argument("--batch-size", type=int, default=32)
+    args = parser.parse_args()
+    registry.discover([])
+    data = Dataset(args.data)
+    for threads in (1, 2):
+        inference(data, args.checkpoint, threads, args.slots)
+    torch.set_num_threads(2)
+    training(data, args.steps, args.batch_size)
+
+
+if __name__ == "__main__":
+    main()

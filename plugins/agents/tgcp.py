@@ -1,0 +1,305 @@
+"""TGCP: trajectory-guided control prediction (TCP, Wu et al. 2022), the paper's image agent.
+
+At every slot it runs :class:`~tocd_bench_plugins.agents._tgcp_model.TgcpNet` on the frame
+that arrived (raw, or decoded by any image codec) and m_t, and fuses two commands:
+
+* **trajectory branch**: the decoded waypoints (one every ``waypoint_stride`` slots) go
+  to a controller: pure pursuit on the mean of the first two waypoints for the steer,
+  a PI speed loop on the speed the waypoints imply for throttle, braking when that
+  speed is below ``brake_speed`` or the car is ``brake_ratio`` times faster (TCP's rule);
+* **control branch**: the mean of the current step's Beta distributions gives steer and
+  acceleration (throttle if > 0, brake if < 0).
+
+The paper's fusion (eq. ``eq_command_combined`` with delta = 0): when turning (the
+trajectory steer exceeds ``turning_steer``) ``lambda_c * traj + (1 - lambda_c) * ctrl``,
+otherwise ``lambda_c * ctrl + (1 - lambda_c) * traj``. The agent is not delay-aware (the
+paper's TGCP row): it acts for the current slot on the frame it received, however old.
+
+Weights come from ``checkpoint`` (default: the shipped ``checkpoints/tgcp.pt``, made by
+``tocd-bench collect`` + ``tocd-bench train agent=tgcp``, recipe beside it); the network
+sizes are the checkpoint's. :meth:`TgcpAgent.trainable` gives ``tocd-bench train`` the
+model and the TCP loss on the collected labels.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from tocd_bench_plugins.agents._tgcp_model import TgcpLossWeights, TgcpNetConfig
+
+from tocd_bench.base import Action, Agent, EdgeObservation, Plugin, PluginConfig, Route
+from tocd_bench.dataset import Dataset
+from tocd_bench.registry import register_agent
+from tocd_bench.training import Trainable
+
+__version__ = "1"
+
+SHIPPED = Path(__file__).resolve().parent / "checkpoints" / "tgcp.pt"
+TRAIN_HINT = ("train one with `tocd-bench train agent=tgcp train.data=DATASET`, or set "
+              "agent.checkpoint=PATH")
+
+
+@dataclass
+class TgcpConfig(PluginConfig):
+    """TGCP agent: checkpoint, branch fusion, controller; ``net`` and ``loss`` for training."""
+
+    checkpoint: str | None = None  # null: the shipped checkpoints/tgcp.pt
+    lambda_c: float = 0.7  # [0.5, 1] weight of the trusted branch
+    turning_steer: float = 0.1  # |trajectory steer| above this counts as turning
+    action_estimate: str = "mean"  # point estimate of the Beta head: mean | mode
+    # trajectory controller
+    brake_speed: float = 0.4  # [m/s] waypoint speed below which it brakes
+    brake_ratio: float = 1.1  # brake when speed > brake_ratio * waypoint speed
+    speed_kp: float = 0.6  # [1/(m/s)] throttle per m/s of speed deficit
+    speed_ki: float = 0.15  # [1/m]
+    integral_max: float = 2.0  # [m] anti-windup clamp
+    max_throttle: float = 0.75
+    wheelbase: float = 2.8  # [m] for pure pursuit
+    max_steer_angle: float = 0.6109  # [rad] front-wheel angle at |steer| = 1
+    slot: float = 0.05  # [s] slot duration tau
+    threads: int | None = 1  # torch intra-op threads at run time; null: torch's default
+    # training: network sizes, label sampling, loss weights (run time uses the checkpoint's)
+    standstill_keep: float = 0.2  # share of "standing and staying" slots trained on
+    waypoint_stride: int = 10  # [slots] between waypoints (TCP: 0.5 s)
+    ctrl_stride: int = 5  # [slots] between future control steps
+    net: TgcpNetConfig = field(default_factory=TgcpNetConfig)
+    loss: TgcpLossWeights = field(default_factory=TgcpLossWeights)
+
+
+@dataclass(frozen=True)
+class BranchCommand:
+    steer: float
+    throttle: float
+    brake: float
+
+    def blend(self, other: BranchCommand, w: float) -> Action:
+        """``w * self + (1 - w) * other`` as a clipped action."""
+        return Action(steer=w * self.steer + (1 - w) * other.steer,
+                      throttle=w * self.throttle + (1 - w) * other.throttle,
+                      brake=w * self.brake + (1 - w) * other.brake).clipped()
+
+
+def _meta(cfg: TgcpConfig) -> dict[str, Any]:
+    return {"net": asdict(cfg.net), "waypoint_stride": cfg.waypoint_stride,
+            "ctrl_stride": cfg.ctrl_stride}
+
+
+@register_agent("tgcp", config=TgcpConfig)
+class TgcpAgent(Agent):
+    """Image agent of the paper's TGCP rows: TgcpNet + waypoint controller + fusion."""
+
+    consumes = frozenset({"image"})
+
+    def __init__(self, cfg: TgcpConfig) -> None:
+        super().__init__(cfg)
+        if not 0.5 <= cfg.lambda_c <= 1.0:
+            raise ValueError(f"agent.lambda_c must be in [0.5, 1], got {cfg.lambda_c}")
+        if cfg.action_estimate not in ("mean", "mode"):
+            raise ValueError(f"agent.action_estimate must be mean or mode, got "
+                             f"{cfg.action_estimate!r}")
+        self._net: Any = None
+        self._meta: dict[str, Any] = {}
+        self._integral = 0.0
+        self.last_output: dict[str, Any] = {}
+
+    @property
+    def checkpoint_path(self) -> Path:
+        return Path(self.cfg.checkpoint) if self.cfg.checkpoint else SHIPPED
+
+    def version(self) -> str:
+        """Plugin version and the checkpoint's hash: other weights, other results."""
+        import hashlib
+
+        path = self.checkpoint_path
+        digest = hashlib.sha256(path.read_bytes()).hexdigest()[:12] if path.is_file() else "none"
+        return f"{__version__}+{digest}"
+
+    def _load(self) -> None:
+        import torch
+        from tocd_bench_plugins.agents._tgcp_model import TgcpNet
+
+        from tocd_bench import checkpoint
+
+        path = self.checkpoint_path
+        blob = checkpoint.load(path, "agent", "tgcp", hint=TRAIN_HINT)
+        meta = blob["meta"]
+        try:
+            net_cfg = TgcpNetConfig(**meta["net"])
+            self._meta = {"waypoint_stride": int(meta["waypoint_stride"]),
+                          "ctrl_stride": int(meta["ctrl_stride"])}
+            net = TgcpNet(net_cfg)
+        except (KeyError, TypeError, ValueError) as exc:
+            raise checkpoint.CheckpointError(f"checkpoint {path}: bad meta ({exc}); "
+                                             f"{TRAIN_HINT}") from exc
+        checkpoint.load_weights(net, blob, path, hint=TRAIN_HINT)
+        if self.cfg.threads is not None:
+            torch.set_num_threads(int(self.cfg.threads))
+        self._net = fold_batch_norm(net.eval())
+
+    def reset(self, route: Route) -> None:
+        if self._net is None:
+            self._load()
+        self._integral = 0.0
+
+    def act(self, obs: EdgeObservation) -> Action:
+        """One slot: the network on ``obs.image`` ``[H, W, 3]`` uint8 and m_t, then fusion."""
+        import torch
+        from tocd_bench_plugins.agents._tgcp_model import beta_to_action
+
+        if self._net is None:
+            self._load()
+        image = obs.image
+        if image is None:
+            return Action(brake=1.0)
+        net_cfg = self._net.cfg
+        if image.shape != (net_cfg.image_height, net_cfg.image_width, 3):
+            raise ValueError(f"frame {image.shape[0]}x{image.shape[1]} but checkpoint "
+                             f"{self.checkpoint_path} was trained on {net_cfg.image_height}x"
+                             f"{net_cfg.image_width}: {TRAIN_HINT} on frames of this size")
+        m = obs.measurements
+        with torch.inference_mode():
+            out = self._net(torch.from_numpy(np.array(image)).permute(2, 0, 1)[None],
+                            torch.tensor([m.speed], dtype=torch.float32),
+                            torch.tensor([int(m.command)], dtype=torch.int64),
+                            torch.from_numpy(np.asarray(m.target_point, np.float32))[None])
+            ctrl = beta_to_action(out["alpha"][0, 0], out["beta"][0, 0],
+                                  self.cfg.action_estimate).numpy()
+        waypoints = out["waypoints"][0].numpy()
+        traj = self._trajectory_command(waypoints, float(m.speed))
+        accel = float(ctrl[1])
+        control = BranchCommand(float(ctrl[0]), max(accel, 0.0),
+                                -accel if accel < -0.05 else 0.0)
+        turning = abs(traj.steer) > self.cfg.turning_steer
+        lam = self.cfg.lambda_c
+        action = traj.blend(control, lam) if turning else control.blend(traj, lam)
+        action = Action(steer=action.steer, throttle=min(action.throttle, self.cfg.max_throttle),
+                        brake=action.brake)
+        self.last_output = {"waypoints": waypoints, "traj": traj, "ctrl": control,
+                            "turning": turning}
+        return action
+
+    def _trajectory_command(self, waypoints: np.ndarray, speed: float) -> BranchCommand:
+        """TCP's controller on ``waypoints`` ``[n, 2]`` (ego frame, x forward, y right [m])."""
+        cfg = self.cfg
+        dt = self._meta["waypoint_stride"] * cfg.slot  # [s] between waypoints
+        path = np.vstack([np.zeros((1, 2)), waypoints])
+        desired = float(np.linalg.norm(np.diff(path, axis=0), axis=1).mean()) / dt  # [m/s]
+        aim = 0.5 * (waypoints[0] + waypoints[1])
+        d2 = float(aim @ aim)
+        # pure pursuit: the arc through the aim point has curvature 2 y / d^2
+        delta = math.atan(cfg.wheelbase * 2.0 * float(aim[1]) / d2) if d2 > 1.0 else 0.0
+        steer = float(np.clip(delta / cfg.max_steer_angle, -1.0, 1.0))
+        brake = desired < cfg.brake_speed or speed > cfg.brake_ratio * desired
+        if brake:
+            self._integral = 0.0
+            return BranchCommand(steer, 0.0, 1.0)
+        err = desired - speed
+        self._integral = float(np.clip(self._integral + err * cfg.slot, -cfg.integral_max,
+                                       cfg.integral_max))
+        throttle = float(np.clip(cfg.speed_kp * err + cfg.speed_ki * self._integral, 0.0,
+                                 cfg.max_throttle))
+        return BranchCommand(steer, throttle, 0.0)
+
+    def trainable(self, peers: dict[str, Plugin]) -> TgcpTraining:
+        return TgcpTraining(self.cfg)
+
+
+def fold_batch_norm(net: Any) -> Any:
+    """Fold every eval-mode ``Conv2d -> BatchNorm2d`` pair of the image encoder into one
+    convolution (same outputs to float rounding, one op less per stage at run time)."""
+    from torch import nn
+    from torch.nn.utils.fusion import fuse_conv_bn_eval
+
+    layers = list(net.encoder.net)
+    for i in range(len(layers) - 1):
+        if isinstance(layers[i], nn.Conv2d) and isinstance(layers[i + 1], nn.BatchNorm2d):
+            layers[i], layers[i + 1] = fuse_conv_bn_eval(layers[i], layers[i + 1]), nn.Identity()
+    net.encoder.net = nn.Sequential(*layers)
+    return net
+
+
+class TgcpTraining(Trainable):
+    """Behaviour cloning of TgcpNet on an expert dataset (:mod:`tocd_bench.dataset`).
+
+    Labels per slot t: waypoints = the expert's planned positions at t + k *
+    ``waypoint_stride`` (k = 1..n_waypoints); action = (steer, throttle - brake); future
+    actions the expert's at t + k * ``ctrl_stride`` (k = 1..n_future_ctrl), masked past
+    the episode's end; speed = the measured speed.
+    """
+
+    select_fields = ("speed", "waypoints")
+
+    def __init__(self, cfg: TgcpConfig) -> None:
+        self.cfg = cfg
+        cfg.net.validate()
+        if not 0.0 < cfg.standstill_keep <= 1.0:
+            raise ValueError(f"agent.standstill_keep must be in (0, 1], got "
+                             f"{cfg.standstill_keep}")
+
+    def select(self, fields: dict[str, np.ndarray], rng: np.random.Generator) -> np.ndarray:
+        """Keep every slot but a ``standstill_keep`` share of those where the car stands
+        (< 0.2 m/s) and the expert plans to stay (< 0.3 m in 2 s): ~39 % of the expert's
+        slots (red lights, queues), which otherwise teach "standing means staying"."""
+        plan_end = fields["waypoints"][:, -1]
+        staying = (fields["speed"] < 0.2) & (np.hypot(plan_end[:, 0], plan_end[:, 1]) < 0.3)
+        return ~staying | (rng.random(len(staying)) < self.cfg.standstill_keep)
+
+    def model(self) -> Any:
+        from tocd_bench_plugins.agents._tgcp_model import TgcpNet
+
+        return TgcpNet(self.cfg.net)
+
+    def meta(self) -> dict[str, Any]:
+        return _meta(self.cfg)
+
+    def check(self, dataset: Dataset) -> None:
+        net, cfg = self.cfg.net, self.cfg
+        want = (net.image_height, net.image_width, 3)
+        if tuple(dataset.image_shape) != want:
+            raise ValueError(f"dataset {dataset.folder} has {dataset.image_shape[0]}x"
+                             f"{dataset.image_shape[1]} frames, agent.net expects "
+                             f"{want[0]}x{want[1]}: set agent.net.image_height/image_width")
+        plan = dataset.fields["waypoints"].shape[0]
+        future = dataset.fields["future_actions"].shape[0]
+        if net.n_waypoints * cfg.waypoint_stride > plan:
+            raise ValueError(f"dataset {dataset.folder} plans {plan} slots, fewer than "
+                             f"n_waypoints * waypoint_stride = "
+                             f"{net.n_waypoints * cfg.waypoint_stride}")
+        if net.n_future_ctrl * cfg.ctrl_stride > future:
+            raise ValueError(f"dataset {dataset.folder} records {future} future actions, "
+                             f"fewer than n_future_ctrl * ctrl_stride = "
+                             f"{net.n_future_ctrl * cfg.ctrl_stride}")
+
+    def targets(self, batch: dict[str, np.ndarray]) -> dict[str, Any]:
+        """Dataset batch -> model inputs and TCP targets (torch tensors)."""
+        import torch
+
+        net, cfg = self.cfg.net, self.cfg
+        ws, cs = cfg.waypoint_stride, cfg.ctrl_stride
+        wp_idx = np.arange(1, net.n_waypoints + 1) * ws - 1
+        fc_idx = np.arange(1, net.n_future_ctrl + 1) * cs - 1
+
+        def steer_accel(a: np.ndarray) -> np.ndarray:
+            return np.stack([a[..., 0], a[..., 1] - a[..., 2]], -1).astype(np.float32)
+
+        return {
+            "image": torch.from_numpy(batch["image"]).permute(0, 3, 1, 2).contiguous(),
+            "speed": torch.from_numpy(batch["speed"].astype(np.float32)),
+            "command": torch.from_numpy(batch["command"].astype(np.int64)),
+            "target_point": torch.from_numpy(batch["target_point"].astype(np.float32)),
+            "waypoints": torch.from_numpy(batch["waypoints"][:, wp_idx]),
+            "action": torch.from_numpy(steer_accel(batch["action"])),
+            "future_actions": torch.from_numpy(steer_accel(batch["future_actions"][:, fc_idx])),
+            "future_mask": torch.from_numpy(batch["future_mask"][:, fc_idx]),
+        }
+
+    def loss(self, model: Any, batch: dict[str, np.ndarray]) -> dict[str, Any]:
+        from tocd_bench_plugins.agents._tgcp_model import tgcp_loss
+
+        t = self.targets(batch)
+        out = model(t["image"], t["speed"], t["command"], t["target_point"])
+        return tgcp_loss(out, t, self.cfg.loss)

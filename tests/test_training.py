@@ -1,0 +1,417 @@
+"""`tocd-bench train` and the TGCP agent: outputs, recipe, loss, exact resume, one-line
+checkpoint errors, the waypoint controller and the branch fusion.
+
+Everything trains a small TgcpNet on a tiny dataset of 48 x 96 frames collected here
+(module fixtures), single-threaded, so that the whole file stays within seconds.
+"""
+
+from __future__ import annotations
+
+import copy
+import csv
+import json
+import shutil
+from dataclasses import asdict
+from pathlib import Path
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+from conftest import one_line_error
+
+torch = pytest.importorskip("torch")
+
+from tocd_bench_plugins.agents._tgcp_model import TgcpNet, TgcpNetConfig  # noqa: E402
+from tocd_bench_plugins.agents.tgcp import (  # noqa: E402
+    SHIPPED,
+    BranchCommand,
+    TgcpAgent,
+    TgcpConfig,
+    fold_batch_norm,
+)
+
+from tocd_bench import checkpoint, training  # noqa: E402
+from tocd_bench.base import Action, Delay, EdgeObservation, Measurements  # noqa: E402
+from tocd_bench.cli import main  # noqa: E402
+from tocd_bench.config.schema import TrainConfig  # noqa: E402
+from tocd_bench.dataset import Dataset  # noqa: E402
+
+H, W = 48, 96  # [px] camera of the tiny datasets
+CAMERA = [f"world.camera.height={H}", f"world.camera.width={W}"]
+COLLECT = ["collect.max_slots=60", "collect.future_slots=25", *CAMERA, "progress=false"]
+# n_waypoints * waypoint_stride (10) = 40 planned slots; n_future_ctrl * ctrl_stride (5) = 20 <= 25
+NET = [f"agent.net.image_height={H}", f"agent.net.image_width={W}",
+       "agent.net.channels=[8,16,16]", "agent.net.strides=[2,2,2]",
+       "agent.net.measurement_dim=16", "agent.net.feature_dim=32", "agent.net.head_dim=16",
+       "agent.net.n_waypoints=4", "agent.net.n_future_ctrl=4"]
+SMALL = TgcpNetConfig(image_height=H, image_width=W, channels=(8, 16, 16), strides=(2, 2, 2),
+                      measurement_dim=16, feature_dim=32, head_dim=16, n_waypoints=4,
+                      n_future_ctrl=4)
+FAST = ["train.threads=1", "progress=false"]
+# the tiny driving protocol: one route, five slots
+RUN = ["run", "agent=tgcp", "eval.towns=[test_town05]", "eval.routes=[0]",
+       "eval.weathers=[ClearNoon]", "eval.repetitions=1", "loop.max_slots=5", "progress=false"]
+TERMS = ("wp", "ctrl", "ctrl_future", "speed", "total")
+
+
+def _rows(folder: Path) -> list[dict[str, str]]:
+    with open(folder / training.CURVES_CSV, newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def _state(path: Path) -> dict[str, torch.Tensor]:
+    return checkpoint.load(path, "agent", "tgcp")["state_dict"]
+
+
+@pytest.fixture(scope="module")
+def data(tmp_path_factory) -> SimpleNamespace:
+    """Train: 2 episodes x 60 slots (seed 0); validation: 1 episode (seed 1)."""
+    root = tmp_path_factory.mktemp("data")
+    train, val = root / "train", root / "val"
+    assert main(["collect", *COLLECT, "collect.episodes=2", f"collect.out={train}",
+                 f"hydra.run.dir={root / 'job-train'}"]) == 0
+    assert main(["collect", *COLLECT, "collect.episodes=1", "collect.seed=1",
+                 f"collect.out={val}", f"hydra.run.dir={root / 'job-val'}"]) == 0
+    return SimpleNamespace(train=train, val=val)
+
+
+@pytest.fixture(scope="module")
+def trained(data, tmp_path_factory) -> SimpleNamespace:
+    """60 steps (4 epochs of 15 batches of 8) at lr 3e-3, validated every 25 steps."""
+    root = tmp_path_factory.mktemp("trained")
+    out, job = root / "out", root / "job"
+    assert main(["train", *NET, *FAST, f"train.data={data.train}", f"train.val_data={data.val}",
+                 "train.batch_size=8", "train.epochs=4", "train.max_steps=60", "train.lr=3e-3",
+                 "train.warmup_steps=5", "train.log_every=5", "train.val_every=25",
+                 f"train.out={out}", f"hydra.run.dir={job}"]) == 0
+    return SimpleNamespace(out=out, job=job, model=out / training.MODEL)
+
+
+# ------------------------------------------------------------------ outputs
+
+
+def test_train_writes_model_checkpoints_curves_recipe_and_record(data, trained) -> None:
+    out = trained.out
+    for name in (training.LAST, training.MODEL, training.RECIPE, training.CURVES_CSV,
+                 training.CURVES_PNG):
+        assert (out / name).is_file(), name
+    assert (out / training.CURVES_PNG).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+    rows = _rows(out)
+    train_rows = [r for r in rows if r["split"] == "train"]
+    val_rows = [r for r in rows if r["split"] == "val"]
+    assert [int(r["step"]) for r in train_rows] == list(range(5, 61, 5))
+    assert [int(r["step"]) for r in val_rows] == [25, 50, 60]
+    for r in rows:
+        assert all(np.isfinite(float(r[k])) for k in (*TERMS, "lr")), r
+    assert all(float(r["samples_per_s"]) > 0 for r in train_rows)
+
+    recipe = json.loads((out / training.RECIPE).read_text())
+    assert recipe["dataset"]["content_hash"] == Dataset(data.train).content_hash
+    assert recipe["dataset"]["samples"] == 120
+    assert recipe["val_dataset"]["content_hash"] == Dataset(data.val).content_hash
+    assert recipe["seed"] == 0 and recipe["steps"] == 60
+    assert "git_commit" in recipe and "versions" in recipe
+    assert recipe["command"].startswith("tocd-bench train ")
+    assert f"train.data={data.train}" in recipe["command"]
+    assert recipe["config"]["agent"]["net"]["image_height"] == H
+    assert recipe["config"]["train"]["max_steps"] == 60
+    assert recipe["train_config"]["batch_size"] == 8
+
+    record = json.loads((trained.job / "record.json").read_text())
+    assert record["kind"] == "train" and record["status"] == "ok", record.get("error")
+    assert record["training"]["steps"] == 60
+    assert record["training"]["model"] == str(trained.model)
+
+    model = checkpoint.load(trained.model, "agent", "tgcp")
+    assert "training" not in model  # weights only
+    assert model["meta"]["net"]["image_width"] == W and model["meta"]["waypoint_stride"] == 10
+    assert model["recipe"]["dataset"]["content_hash"] == recipe["dataset"]["content_hash"]
+    last = checkpoint.load(out / training.LAST, "agent", "tgcp")
+    assert last["training"]["step"] == 60
+    assert last["training"]["dataset_hash"] == recipe["dataset"]["content_hash"]
+    assert all(torch.equal(last["state_dict"][k], v) for k, v in model["state_dict"].items())
+
+
+def test_loss_goes_down(trained) -> None:
+    rows = _rows(trained.out)
+    train_rows = [r for r in rows if r["split"] == "train"]
+    total = [float(r["total"]) for r in train_rows]
+    wp = [float(r["wp"]) for r in train_rows]
+    # every logged value averages 5 steps; first three logs (steps 1-15) vs last three
+    assert np.mean(total[:3]) > np.mean(total[-3:]) + 1.0, total
+    assert np.mean(wp[-3:]) < 0.75 * np.mean(wp[:3]), wp
+    val = [float(r["total"]) for r in rows if r["split"] == "val"]
+    assert val[-1] < val[0], val
+
+
+def test_learning_rate_schedule() -> None:
+    tc = TrainConfig(lr=1e-3, warmup_steps=4, min_lr_ratio=0.1)
+    lrs = [training.lr_at(s, 20, tc) for s in range(25)]
+    assert lrs[:4] == pytest.approx([2.5e-4, 5e-4, 7.5e-4, 1e-3])
+    assert lrs[4] == pytest.approx(1e-3)
+    assert all(a >= b for a, b in zip(lrs[4:], lrs[5:], strict=False))  # cosine decay
+    assert lrs[20] == pytest.approx(1e-4) and lrs[24] == pytest.approx(1e-4)  # floor
+
+
+# ------------------------------------------------------------------ resume
+
+
+def test_resume_is_exact(data, tmp_path, monkeypatch) -> None:
+    """10 steps straight vs the same run's step-5 last.pt resumed to 10: same weights.
+
+    A run killed after its step-5 checkpoint leaves exactly that last.pt; the straight
+    run's own is copied aside as it is written (later saves overwrite it). 120 samples
+    in batches of 16 give 7 steps an epoch, so the resume starts mid-epoch (skipping
+    5 batches) and crosses into the second epoch.
+    """
+    saved = training.Trainer._save_last
+
+    def keep_every_last(self) -> None:
+        saved(self)
+        shutil.copy(self.out / training.LAST, self.out / f"last-{self.step}.pt")
+
+    monkeypatch.setattr(training.Trainer, "_save_last", keep_every_last)
+    common = [*NET, *FAST, f"train.data={data.train}", f"train.val_data={data.val}",
+              "train.batch_size=16", "train.epochs=2", "train.max_steps=10", "train.lr=3e-3",
+              "train.warmup_steps=2", "train.log_every=1", "train.val_every=5"]
+    straight, resumed = tmp_path / "straight", tmp_path / "resumed"
+    assert main(["train", *common, f"train.out={straight}",
+                 f"hydra.run.dir={tmp_path / 'job1'}"]) == 0
+    half = straight / "last-5.pt"
+    assert checkpoint.load(half, "agent", "tgcp")["training"]["step"] == 5
+    assert main(["train", *common, f"train.resume={half}", f"train.out={resumed}",
+                 f"hydra.run.dir={tmp_path / 'job2'}"]) == 0
+
+    a, b = _state(straight / training.MODEL), _state(resumed / training.MODEL)
+    assert a.keys() == b.keys()
+    different = [k for k in a if not torch.equal(a[k], b[k])]
+    assert not different, f"{len(different)} resumed tensors differ, e.g. {different[:3]}"
+    # the curves too: the resumed run carries the first half's rows and continues them
+    ra, rb = _rows(straight), _rows(resumed)
+    assert [(r["step"], r["split"]) for r in ra] == [(r["step"], r["split"]) for r in rb]
+    for x, y in zip(ra, rb, strict=True):
+        assert {k: x[k] for k in (*TERMS, "lr")} == {k: y[k] for k in (*TERMS, "lr")}
+    assert json.loads((resumed / training.RECIPE).read_text())["steps"] == 10
+    # and the halfway model is not the final one (the test would be vacuous otherwise)
+    assert any(not torch.equal(a[k], v) for k, v in _state(half).items())
+
+
+# ------------------------------------------------------------------ train errors
+
+
+def test_train_errors_are_one_line(sandbox, capsys, data, trained, tmp_path) -> None:
+    empty = tmp_path / "empty"
+    empty.mkdir()
+    garbage = tmp_path / "garbage.pt"
+    garbage.write_bytes(np.random.default_rng(0).bytes(4096))
+    net = [*NET, *FAST, "train.max_steps=1"]
+    ok = [*net, f"train.data={data.train}", "train.batch_size=8"]
+    cases = [
+        (["train", *FAST], "train.data is not set"),
+        (["train", *FAST, f"train.data={empty}"], f"no dataset at {empty}"),
+        (["train", *FAST, "train.data=x", "train.batch_size=0"], "train.batch_size must be >= 1"),
+        (["train", *FAST, f"train.data={data.train}"], "agent.net expects 96x256"),
+        (["train", *net, f"train.data={data.train}", "train.batch_size=1000"],
+         "fewer than one batch"),
+        (["train", *ok, f"train.resume={garbage}"], f"checkpoint {garbage} is corrupt"),
+        (["train", *ok, f"train.resume={tmp_path / 'nope.pt'}"], "nope.pt not found"),
+        (["train", *ok, f"train.resume={trained.model}"], "resume needs a last.pt"),
+        (["train", *net, f"train.data={data.val}", "train.batch_size=8",
+          f"train.resume={trained.out / training.LAST}"], "resume with the same dataset"),
+        (["train", *ok, f"train.resume={trained.out / training.LAST}"],
+         "resume with the same train.* and agent.* settings"),
+    ]
+    for i, (argv, message) in enumerate(cases):
+        err = one_line_error(capsys, [*argv, f"hydra.run.dir=job{i}"])
+        assert message in err, (argv, err)
+        # a failed job still leaves its record, with the same error
+        record = json.loads((Path(f"job{i}") / "record.json").read_text())
+        assert record["kind"] == "train" and record["status"] == "failed"
+        assert message in record["error"] and err.endswith(f"job{i})")
+
+
+# ------------------------------------------------------------------ run: checkpoint errors
+
+
+def test_a_trained_checkpoint_drives(sandbox, trained, tmp_path) -> None:
+    assert main([*RUN, *CAMERA, f"agent.checkpoint={trained.model}",
+                 f"hydra.run.dir={tmp_path / 'job'}"]) == 0
+    record = json.loads((tmp_path / "job" / "record.json").read_text())
+    assert record["status"] == "ok" and record["episodes"][0]["slots"] == 5
+    version = record["versions"]["plugins"]["agent"]["version"]
+    assert version.startswith("1+") and version != "1+none"  # the checkpoint's hash
+
+
+def test_run_checkpoint_errors_are_one_line(sandbox, capsys, trained, tmp_path) -> None:
+    missing = tmp_path / "missing.pt"
+    garbage = tmp_path / "garbage.pt"
+    garbage.write_bytes(np.random.default_rng(1).bytes(2048))
+    codec = checkpoint.save(tmp_path / "codec.pt", "codec", "jpeg", {}, {}, {})
+    default = TgcpConfig()
+    meta = {"net": asdict(default.net), "waypoint_stride": 10, "ctrl_stride": 5}
+    torch.manual_seed(0)
+    mismatch = checkpoint.save(tmp_path / "mismatch.pt", "agent", "tgcp", meta,
+                               TgcpNet(SMALL).state_dict(), {})
+    no_meta = checkpoint.save(tmp_path / "no_meta.pt", "agent", "tgcp", {},
+                              TgcpNet(SMALL).state_dict(), {})
+    cases = [
+        (missing, f"checkpoint {missing} not found"),
+        (garbage, f"checkpoint {garbage} is corrupt or not a torch file"),
+        (codec, f"checkpoint {codec} is for codec 'jpeg', not agent 'tgcp'"),
+        (mismatch, f"checkpoint {mismatch} does not fit the model"),
+        (no_meta, f"checkpoint {no_meta}: bad meta"),
+        (trained.model, f"frame 96x256 but checkpoint {trained.model} was trained on 48x96"),
+    ]
+    for i, (path, message) in enumerate(cases):
+        err = one_line_error(capsys, [*RUN, f"agent.checkpoint={path}",
+                                      f"hydra.run.dir={tmp_path / f'job{i}'}"])
+        assert message in err, err
+        if path != mismatch:  # load_weights takes no hint (see checkpoint.load_weights)
+            assert "tocd-bench train agent=tgcp" in err  # the way to a right one
+        record = json.loads((tmp_path / f"job{i}" / "record.json").read_text())
+        assert record["status"] == "failed" and message in record["error"]
+
+
+# ------------------------------------------------------------------ agent
+
+
+def _agent(**kw) -> TgcpAgent:
+    agent = TgcpAgent(TgcpConfig(**kw))
+    agent._meta = {"waypoint_stride": 10, "ctrl_stride": 5}
+    return agent
+
+
+STRAIGHT = np.array([[2.5, 0.0], [5.0, 0.0], [7.5, 0.0], [10.0, 0.0]])  # 5 m/s
+
+
+def _curve(sign: float) -> np.ndarray:
+    return STRAIGHT + np.array([[0.0, 0.2], [0.0, 0.8], [0.0, 1.8], [0.0, 3.2]]) * sign
+
+
+@pytest.mark.parametrize(("waypoints", "speed", "expect"), [
+    (STRAIGHT, 3.0, "go"),
+    (_curve(+1.0), 3.0, "right"),
+    (_curve(-1.0), 3.0, "left"),
+    (np.zeros((4, 2)), 0.0, "stop"),  # standstill plan
+    (np.zeros((4, 2)), 3.0, "stop"),
+    (STRAIGHT, 8.0, "stop"),  # faster than brake_ratio (1.1) * 5 m/s
+], ids=["straight", "right", "left", "standstill", "standstill-moving", "too-fast"])
+def test_trajectory_controller(waypoints, speed, expect) -> None:
+    agent = _agent()
+    cmd = agent._trajectory_command(waypoints.astype(np.float32), speed)
+    assert isinstance(cmd, BranchCommand)
+    if expect == "stop":
+        assert cmd.brake == 1.0 and cmd.throttle == 0.0 and agent._integral == 0.0
+        return
+    assert cmd.brake == 0.0 and 0.0 < cmd.throttle <= agent.cfg.max_throttle
+    if expect == "go":
+        assert cmd.steer == pytest.approx(0.0, abs=1e-9)
+    elif expect == "right":
+        assert 0.05 < cmd.steer <= 1.0
+    else:
+        assert -1.0 <= cmd.steer < -0.05
+
+
+def test_trajectory_controller_tracks_speed() -> None:
+    agent = _agent()
+    slow = agent._trajectory_command(STRAIGHT, 4.5).throttle  # 0.5 m/s short
+    agent._integral = 0.0
+    slower = agent._trajectory_command(STRAIGHT, 4.0).throttle  # 1 m/s short
+    assert 0.0 < slow < slower
+    right = agent._trajectory_command(_curve(1.0), 3.0).steer
+    sharper = agent._trajectory_command(_curve(2.0), 3.0).steer
+    assert 0.0 < right < sharper  # more lateral offset, more steer
+
+
+def _obs(rng: np.random.Generator, speed: float, command: int, image=True) -> EdgeObservation:
+    m = Measurements(speed=speed, command=command,
+                     target_point=rng.normal(0.0, 10.0, 2).astype(np.float32), timestamp=0)
+    frame = rng.integers(0, 256, (H, W, 3), dtype=np.uint8) if image else None
+    return EdgeObservation(now=0, measurements=m, delay=Delay(), image=frame)
+
+
+@pytest.mark.parametrize("lambda_c", [0.7, 1.0])
+def test_act_fuses_the_branches_into_a_valid_action(trained, lambda_c) -> None:
+    agent = TgcpAgent(TgcpConfig(checkpoint=str(trained.model), lambda_c=lambda_c))
+    rng = np.random.default_rng(0)
+    for i in range(12):
+        action = agent.act(_obs(rng, float(rng.uniform(0.0, 8.0)), 1 + i % 4))
+        assert isinstance(action, Action)
+        assert -1.0 <= action.steer <= 1.0
+        assert 0.0 <= action.throttle <= agent.cfg.max_throttle
+        assert 0.0 <= action.brake <= 1.0
+        out = agent.last_output
+        assert out["waypoints"].shape == (SMALL.n_waypoints, 2)
+        assert out["turning"] == (abs(out["traj"].steer) > agent.cfg.turning_steer)
+        if lambda_c == 1.0:  # all weight on the trusted branch
+            trusted = out["traj"] if out["turning"] else out["ctrl"]
+            assert action.steer == pytest.approx(trusted.steer)
+            assert action.throttle == pytest.approx(min(trusted.throttle, 0.75))
+            assert action.brake == pytest.approx(trusted.brake)
+    assert agent.act(_obs(rng, 3.0, 4, image=False)) == Action(brake=1.0)
+
+
+def test_blend_weights_and_clips() -> None:
+    a, b = BranchCommand(1.0, 1.0, 0.0), BranchCommand(-1.0, 0.0, 1.0)
+    assert a.blend(b, 0.75) == Action(steer=0.5, throttle=0.75, brake=0.25)
+    assert BranchCommand(3.0, 2.0, -1.0).blend(a, 1.0) == Action(1.0, 1.0, 0.0)
+
+
+def test_fold_batch_norm_keeps_the_outputs() -> None:
+    torch.manual_seed(0)
+    net = TgcpNet(SMALL)
+    g = torch.Generator().manual_seed(1)
+
+    def inputs(batch: int) -> tuple[torch.Tensor, ...]:
+        return (torch.randint(0, 256, (batch, 3, H, W), dtype=torch.uint8, generator=g),
+                8.0 * torch.rand(batch, generator=g), torch.randint(1, 5, (batch,), generator=g),
+                10.0 * torch.randn(batch, 2, generator=g))
+
+    with torch.no_grad():  # non-trivial BN statistics and affine parameters
+        for module in net.modules():
+            if isinstance(module, torch.nn.BatchNorm2d):
+                module.momentum = 0.5
+                module.weight.uniform_(0.5, 1.5)
+                module.bias.uniform_(-0.2, 0.2)
+        for _ in range(3):
+            net(*inputs(8))
+    net.eval()
+    reference = copy.deepcopy(net)
+    fused = fold_batch_norm(net)
+    assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in fused.modules())
+    x = inputs(4)
+    with torch.no_grad():
+        want, got = reference(*x), fused(*x)
+    for key in want:
+        assert torch.allclose(want[key], got[key], atol=1e-4, rtol=1e-4), key
+
+
+# ------------------------------------------------------------------ shipped checkpoint
+# TODO(shipped checkpoint): finish once plugins/agents/checkpoints/tgcp.pt and its recipe
+# land (pin the recipe file name, the training dataset's hash, the frame size).
+
+
+def test_shipped_checkpoint_loads_with_its_recipe() -> None:
+    if not SHIPPED.is_file():
+        pytest.skip("no shipped checkpoint yet")
+    assert SHIPPED.stat().st_size <= 20 * 1024 * 1024, "shipped checkpoint over 20 MB"
+    agent = TgcpAgent(TgcpConfig())
+    assert agent.checkpoint_path == SHIPPED
+    agent._load()
+    cfg = agent._net.cfg
+    assert agent.version() != f"{agent.version().split('+')[0]}+none"
+    frame = np.zeros((cfg.image_height, cfg.image_width, 3), np.uint8)
+    m = Measurements(speed=0.0, command=4, target_point=np.array([10.0, 0.0], np.float32),
+                     timestamp=0)
+    assert isinstance(agent.act(EdgeObservation(0, m, Delay(), image=frame)), Action)
+
+    beside = [p for p in (SHIPPED.with_suffix(".json"), SHIPPED.parent / "recipe.json",
+                          SHIPPED.parent / "tgcp.recipe.json") if p.is_file()]
+    assert beside, f"no recipe beside {SHIPPED} (tgcp.json or recipe.json)"
+    blob = checkpoint.load(SHIPPED, "agent", "tgcp")
+    for recipe in (json.loads(beside[0].read_text()), blob["recipe"]):
+        assert len(recipe["dataset"]["content_hash"]) == 64
+        assert recipe["git_commit"] and "seed" in recipe
+        assert recipe["command"].startswith("tocd-bench train")
+    assert json.loads(beside[0].read_text())["dataset"] == blob["recipe"]["dataset"]

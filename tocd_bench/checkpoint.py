@@ -1,0 +1,125 @@
+"""Model checkpoints: one file per trained model, checked before a single weight is used.
+
+A checkpoint is a ``torch.save`` of a plain dict (read back with
+``torch.load(weights_only=True)``, so loading never runs pickled code)::
+
+    format      "tocd-bench-checkpoint"
+    version     1
+    kind        plugin kind it belongs to ("agent", "codec", ...)
+    plugin      registered plugin name ("tgcp", ...)
+    meta        what the weights mean: network sizes, input size, label definitions;
+                a loader compares it with what it expects, key by key
+    state_dict  the model's tensors
+    recipe      how it was made: command, config, seed, dataset hash, git commit
+    training    (resumable checkpoints only) optimizer, schedule, step, history, RNG
+
+This module knows no plugin; plugins and the trainer call :func:`save` and :func:`load`.
+Every problem is a :class:`CheckpointError` with one line naming the file and the fix.
+"""
+
+from __future__ import annotations
+
+import io
+import os
+from pathlib import Path
+from typing import Any
+
+FORMAT = "tocd-bench-checkpoint"
+VERSION = 1
+
+
+class CheckpointError(ValueError):
+    """A checkpoint that cannot be used; the one-line message names the file."""
+
+
+def save(path: str | os.PathLike[str], kind: str, plugin: str, meta: dict[str, Any],
+         state_dict: dict[str, Any], recipe: dict[str, Any],
+         training: dict[str, Any] | None = None) -> Path:
+    """Write a checkpoint atomically (temporary file, then rename); returns its path."""
+    import torch
+
+    from tocd_bench.results import atomic_write
+
+    blob = {"format": FORMAT, "version": VERSION, "kind": kind, "plugin": plugin,
+            "meta": meta, "state_dict": state_dict, "recipe": recipe}
+    if training is not None:
+        blob["training"] = training
+    buffer = io.BytesIO()
+    torch.save(blob, buffer)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    atomic_write(path, buffer.getvalue())
+    return path
+
+
+def load(path: str | os.PathLike[str], kind: str, plugin: str,
+         meta: dict[str, Any] | None = None, hint: str = "") -> dict[str, Any]:
+    """Read and check a checkpoint of ``kind``/``plugin``.
+
+    Parameters
+    ----------
+    path : Path
+        The checkpoint file.
+    kind, plugin : str
+        What it must be for.
+    meta : dict or None
+        Keys the checkpoint's ``meta`` must match exactly (others are not compared).
+    hint : str
+        How to get a right one (e.g. the train command), appended to the error.
+
+    Output
+    ------
+    The checkpoint dict (see the module docstring).
+    """
+    import pickle
+    import zipfile
+
+    import torch
+
+    path = Path(path)
+    fix = f"; {hint}" if hint else ""
+    if not path.is_file():
+        raise CheckpointError(f"checkpoint {path} not found{fix}")
+    try:
+        blob = torch.load(path, map_location="cpu", weights_only=True)
+    except (RuntimeError, OSError, EOFError, ValueError, pickle.UnpicklingError,
+            zipfile.BadZipFile) as exc:
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise CheckpointError(f"checkpoint {path} is corrupt or not a torch file "
+                              f"({first[:120]}){fix}") from exc
+    if not isinstance(blob, dict) or blob.get("format") != FORMAT:
+        raise CheckpointError(f"{path} is not a tocd-bench checkpoint{fix}")
+    if blob.get("version") != VERSION:
+        raise CheckpointError(f"checkpoint {path}: format version {blob.get('version')!r}, "
+                              f"this reader reads {VERSION}{fix}")
+    if (blob.get("kind"), blob.get("plugin")) != (kind, plugin):
+        raise CheckpointError(f"checkpoint {path} is for {blob.get('kind')} "
+                              f"{blob.get('plugin')!r}, not {kind} {plugin!r}{fix}")
+    got = blob.get("meta")
+    if not isinstance(got, dict) or not isinstance(blob.get("state_dict"), dict):
+        raise CheckpointError(f"checkpoint {path} lacks its meta or state_dict{fix}")
+    for key, want in (meta or {}).items():
+        if plain(got.get(key)) != plain(want):
+            raise CheckpointError(f"checkpoint {path} was made with {key}={got.get(key)!r}, "
+                                  f"this config needs {want!r}{fix}")
+    return blob
+
+
+def load_weights(model: Any, blob: dict[str, Any], path: str | os.PathLike[str],
+                 hint: str = "") -> None:
+    """``model.load_state_dict(strict=True)`` with a one-line error on any mismatch."""
+    try:
+        model.load_state_dict(blob["state_dict"], strict=True)
+    except (RuntimeError, KeyError, TypeError) as exc:
+        text = " ".join(str(exc).split())[:200]
+        fix = f"; {hint}" if hint else ""
+        raise CheckpointError(f"checkpoint {path} does not fit the model ({text}){fix}") from exc
+
+
+def plain(value: Any) -> Any:
+    """Tuples and lists compare equal (JSON and torch round trips turn one into the other)."""
+    if isinstance(value, tuple | list):
+        return [plain(v) for v in value]
+    if isinstance(value, dict):
+        return {k: plain(v) for k, v in value.items()}
+    return value

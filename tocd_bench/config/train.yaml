@@ -1,0 +1,22 @@
+# Primary config of `tocd-bench train` (fit a plugin's model on a collected dataset).
+# Keys, types and defaults are in tocd_bench/config/schema.py (TrainRunConfig); the
+# plugin kind trained is train.target (default: the agent). Outputs go to the job's run
+# dir unless train.out=PATH.
+defaults:
+  - train_schema
+  - world: pymunk_town
+  - codec: raw
+  - channel: ideal
+  - agent: tgcp
+  - _self_
+  - override hydra/job_logging: disabled
+  - override hydra/hydra_logging: disabled
+
+hydra:
+  run:
+    dir: outputs/${now:%Y-%m-%d}/train-${now:%H-%M-%S}
+  sweep:
+    dir: multirun/${now:%Y-%m-%d}/train-${now:%H-%M-%S}
+    subdir: ${hydra.job.num}
+  job:
+    chdir: false
