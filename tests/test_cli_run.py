@@ -103,10 +103,12 @@ def test_bad_input_gives_one_line_error(tmp_path, capsys, overrides, message) ->
     assert message in err
 
 
-def test_failed_job_keeps_the_episodes_it_finished(tmp_path, capsys) -> None:
-    # route 0 lasts 40 slots and route 1 50: a crash at slot 45 hits route 1 only
+@pytest.mark.parametrize("workers", [1, 2])
+def test_failed_job_keeps_the_episodes_it_finished(tmp_path, capsys, workers) -> None:
+    # route 0 lasts 40 slots and route 1 50: a crash at slot 45 hits route 1 only (in a
+    # worker process too: the rows before it come back in plan order)
     code = main(["run", *BASE, "codec=slot_symbols", "codec.crash_at=45",
-                 f"hydra.run.dir={tmp_path}"])
+                 f"eval.workers={workers}", f"hydra.run.dir={tmp_path}"])
     assert code == 2
     assert "boom" in capsys.readouterr().err
     (rec,) = records(tmp_path)
@@ -137,3 +139,17 @@ def test_real_world_run_is_reproducible_across_launchers(tmp_path) -> None:
     assert [strip(r["episodes"]) for r in basic] == [strip(r["episodes"]) for r in joblib]
     assert basic[0]["episodes"][0]["slots"] > 100
     assert basic[0]["episodes"][0]["seed"] != basic[1]["episodes"][0]["seed"]
+
+
+def test_parallel_episodes_give_the_single_process_record(tmp_path) -> None:
+    """eval.workers=2 drives the episodes in spawned processes (drop-in plugins imported
+    there from plugins.paths); the rows come back in plan order, identical."""
+    assert main(["run", *BASE, f"hydra.run.dir={tmp_path / 'one'}"]) == 0
+    assert main(["run", *BASE, "eval.workers=2", f"hydra.run.dir={tmp_path / 'two'}"]) == 0
+    (one,), (two,) = records(tmp_path / "one"), records(tmp_path / "two")
+    assert two["status"] == "ok" and len(two["episodes"]) == 6
+    assert strip(one["episodes"]) == strip(two["episodes"])
+    a, b = np.load(tmp_path / "one" / "frames.npz"), np.load(tmp_path / "two" / "frames.npz")
+    assert sorted(a.files) == sorted(b.files)
+    assert all(np.array_equal(a[k], b[k]) for k in a.files)
+

@@ -94,10 +94,25 @@ def test_perturbation_flags_and_labels(tiny) -> None:
     assert 0 < noisy.sum() < len(noisy)
     label, executed = shard["action"], shard["executed"]
     assert np.array_equal(label[~noisy], executed[~noisy])
-    # the label is the expert's own steer; the car executed it plus the window's offset
-    free = noisy & (np.abs(executed[:, 0]) < 1.0)
+    # brake windows: the expert's steer, full brake; steering windows: the expert's
+    # throttle and brake, its steer plus the window's offset (>= 0.2 unless clipped)
+    braking = noisy & (executed[:, 2] == 1.0) & (executed[:, 0] == label[:, 0])
+    steering = noisy & ~braking
+    assert np.array_equal(executed[braking, 1], np.zeros(braking.sum()))
+    free = steering & (np.abs(executed[:, 0]) < 1.0)
     assert free.any() and (np.abs(executed[free, 0] - label[free, 0]) >= 0.2 - 1e-6).all()
-    assert np.array_equal(label[:, 1:], executed[:, 1:])
+    assert np.array_equal(label[steering, 1:], executed[steering, 1:])
+
+
+def test_brake_windows_leave_the_car_standing_where_the_expert_would_go(tmp_path) -> None:
+    _collect([*TINY, "collect.episodes=1", "collect.max_slots=120",
+              "collect.perturb.brake_share=1.0", "collect.perturb.brake_duration=[40,40]",
+              f"collect.out={tmp_path / 'brake'}", f"hydra.run.dir={tmp_path / 'job'}"])
+    shard = Dataset(tmp_path / "brake").load_shard(0)
+    noisy = shard["perturbed"]
+    assert noisy.any() and (shard["executed"][noisy, 2] == 1.0).all()
+    standing_go = noisy & (shard["speed"] < 0.2) & (shard["action"][:, 1] > 0.5)
+    assert standing_go.sum() >= 5
 
 
 def test_same_config_and_seed_same_hash(tiny, tmp_path) -> None:

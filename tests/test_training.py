@@ -388,13 +388,9 @@ def test_fold_batch_norm_keeps_the_outputs() -> None:
 
 
 # ------------------------------------------------------------------ shipped checkpoint
-# TODO(shipped checkpoint): finish once plugins/agents/checkpoints/tgcp.pt and its recipe
-# land (pin the recipe file name, the training dataset's hash, the frame size).
 
 
 def test_shipped_checkpoint_loads_with_its_recipe() -> None:
-    if not SHIPPED.is_file():
-        pytest.skip("no shipped checkpoint yet")
     assert SHIPPED.stat().st_size <= 20 * 1024 * 1024, "shipped checkpoint over 20 MB"
     agent = TgcpAgent(TgcpConfig())
     assert agent.checkpoint_path == SHIPPED
@@ -406,12 +402,16 @@ def test_shipped_checkpoint_loads_with_its_recipe() -> None:
                      timestamp=0)
     assert isinstance(agent.act(EdgeObservation(0, m, Delay(), image=frame)), Action)
 
-    beside = [p for p in (SHIPPED.with_suffix(".json"), SHIPPED.parent / "recipe.json",
-                          SHIPPED.parent / "tgcp.recipe.json") if p.is_file()]
-    assert beside, f"no recipe beside {SHIPPED} (tgcp.json or recipe.json)"
+    beside = SHIPPED.with_suffix(".json")
+    assert beside.is_file(), f"no recipe beside {SHIPPED}"
+    shipped_recipe = json.loads(beside.read_text())
+    assert shipped_recipe["script"] == "scripts/train_tgcp.sh"
+    assert set(shipped_recipe["collect"]) == {"train", "val"}
+    assert shipped_recipe["collect"]["train"]["content_hash"] == \
+        shipped_recipe["dataset"]["content_hash"]
     blob = checkpoint.load(SHIPPED, "agent", "tgcp")
-    for recipe in (json.loads(beside[0].read_text()), blob["recipe"]):
+    for recipe in (shipped_recipe, blob["recipe"]):
         assert len(recipe["dataset"]["content_hash"]) == 64
         assert recipe["git_commit"] and "seed" in recipe
         assert recipe["command"].startswith("tocd-bench train")
-    assert json.loads(beside[0].read_text())["dataset"] == blob["recipe"]["dataset"]
+    assert shipped_recipe["dataset"] == blob["recipe"]["dataset"]

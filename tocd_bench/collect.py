@@ -72,6 +72,11 @@ def check_config(cc: CollectConfig) -> None:
     if len(p.duration) != 2 or not 1 <= p.duration[0] <= p.duration[1]:
         raise ValueError(f"collect.perturb.duration must be [min, max] slots with "
                          f"1 <= min <= max, got {list(p.duration)}")
+    if not 0.0 <= p.brake_share <= 1.0:
+        raise ValueError(f"collect.perturb.brake_share must be in [0, 1], got {p.brake_share}")
+    if len(p.brake_duration) != 2 or not 1 <= p.brake_duration[0] <= p.brake_duration[1]:
+        raise ValueError(f"collect.perturb.brake_duration must be [min, max] slots with "
+                         f"1 <= min <= max, got {list(p.brake_duration)}")
     if len(p.magnitude) != 2 or not 0.0 <= p.magnitude[0] <= p.magnitude[1]:
         raise ValueError(f"collect.perturb.magnitude must be [min, max] with "
                          f"0 <= min <= max, got {list(p.magnitude)}")
@@ -132,7 +137,7 @@ def drive_episode(
         "speed", "command", "target_point", "timestamp", "action", "executed", "perturbed",
         "target_speed", "waypoints", "plan_speeds")}
     images: list[np.ndarray] = []
-    window, offset = 0, 0.0
+    window, offset, braking = 0, 0.0, False
     completed, reason, slot = False, None, 0
     started = time.perf_counter()
     while True:
@@ -147,11 +152,17 @@ def drive_episode(
         if plan is None:
             raise ValueError(f"agent {names['agent']!r} gave no last_plan after act()")
         if perturbed_episode and window == 0 and slot >= p.warmup and rng.random() < start_prob:
-            window = int(rng.integers(p.duration[0], p.duration[1] + 1))
+            braking = bool(rng.random() < p.brake_share)
+            span = p.brake_duration if braking else p.duration
+            window = int(rng.integers(span[0], span[1] + 1))
             offset = float(rng.choice((-1.0, 1.0)) * rng.uniform(p.magnitude[0], p.magnitude[1]))
         noisy = window > 0
-        executed = Action(label.steer + offset, label.throttle, label.brake).clipped() \
-            if noisy else label
+        if not noisy:
+            executed = label
+        elif braking:
+            executed = Action(label.steer, 0.0, 1.0)
+        else:
+            executed = Action(label.steer + offset, label.throttle, label.brake).clipped()
         window = max(window - 1, 0)
         images.append(obs.image.copy())  # the contract does not promise a fresh buffer
         for key, value in (
@@ -266,9 +277,11 @@ def _collect(cfg: DictConfig, job: Job) -> None:
                                  on_slot, on_episode)
     world.close()
     wall = time.perf_counter() - started
+    from hydra.core.hydra_config import HydraConfig
+
     config = OmegaConf.to_container(cfg, resolve=True)
     recipe = {
-        "command": "tocd-bench collect",
+        "command": " ".join(["tocd-bench collect", *HydraConfig.get().overrides.task]),
         "seed": int(cc.seed),
         "git_commit": git_commit(),
         "versions": {**collect_versions(), "plugins": job.versions.get("plugins", {})},

@@ -34,6 +34,9 @@ class TgcpNetConfig:
         Stride of each conv stage, same length as ``channels``.
     min_feature_size : int
         Smallest allowed side of the final feature map [cells]; attention needs a grid.
+    spatial_channels : int
+        Channels of the 1x1 reduction whose flattened map feeds the trajectory branch
+        (a mean over the map would dilute a traffic light, one cell, 1 / (h w)).
     measurement_dim : int
         Width of the measurement embedding (speed, command one-hot, target point).
     feature_dim : int
@@ -56,6 +59,7 @@ class TgcpNetConfig:
     channels: tuple[int, ...] = (32, 48, 64, 96, 128)
     strides: tuple[int, ...] = (2, 2, 2, 2, 1)
     min_feature_size: int = 2
+    spatial_channels: int = 16
     measurement_dim: int = 64
     feature_dim: int = 128
     head_dim: int = 64
@@ -205,6 +209,9 @@ class TgcpNet(nn.Module):
         self.measurements = _mlp(1 + N_COMMANDS + 2, m, m)
         self.speed_head = _mlp(c, k, 1)
 
+        self.spatial = nn.Sequential(
+            nn.Conv2d(c, cfg.spatial_channels, 1), nn.ReLU(inplace=True), nn.Flatten(),
+            nn.Linear(cfg.spatial_channels * h * w, c), nn.ReLU(inplace=True))
         self.join_traj = nn.Sequential(_mlp(c + m, d, d), nn.ReLU(inplace=True))
         self.value_traj = _mlp(d, k, 1)
         # input: current waypoint and target point, both scaled by target_scale
@@ -242,7 +249,7 @@ class TgcpNet(nn.Module):
             [speed[:, None] / cfg.speed_scale, F.one_hot(command - 1, N_COMMANDS).float(), tp], 1))
         out: dict[str, torch.Tensor] = {"speed": self.speed_head(pooled).squeeze(1)}
 
-        j_traj = self.join_traj(torch.cat([pooled, meas], 1))
+        j_traj = self.join_traj(torch.cat([self.spatial(fmap), meas], 1))
         out["traj_feature"] = j_traj
         out["value_traj"] = self.value_traj(j_traj).squeeze(1)
         wp = torch.zeros_like(tp)

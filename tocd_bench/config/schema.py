@@ -88,19 +88,24 @@ class LinkRunConfig:
 
 @dataclass
 class PerturbConfig:
-    """Steering noise injected into the executed command so that recovery states are seen.
+    """Noise injected into the executed command so that recovery states are seen.
 
     An episode is perturbed with probability ``episode_prob``. In a perturbed episode,
     after ``warmup`` slots, noise windows start at ``rate`` per second (a Bernoulli draw
-    per slot outside a window); each lasts a uniform whole number of slots in
-    ``duration`` and adds a constant steering offset of uniform magnitude in
-    ``magnitude`` and random sign to the expert's command. The expert then corrects.
+    per slot outside a window). A share ``brake_share`` of the windows are brake windows:
+    full brake for a uniform whole number of slots in ``brake_duration``, so that the car
+    slows or stands where the expert wants to drive (without them, standing and being
+    told to go is a few slots per stop, and a learner concludes that standing means
+    staying). The others are steering windows: ``duration`` slots of a constant steering
+    offset of uniform magnitude in ``magnitude`` and random sign. The expert then corrects.
     """
 
     episode_prob: float = 0.5  # probability that an episode is perturbed
     rate: float = 0.25  # [1/s] window starts in a perturbed episode
     duration: list[int] = field(default_factory=lambda: [5, 15])  # [slots] min, max
     magnitude: list[float] = field(default_factory=lambda: [0.2, 0.5])  # steer offset min, max
+    brake_share: float = 0.4  # share of the windows that brake instead of steering
+    brake_duration: list[int] = field(default_factory=lambda: [10, 40])  # [slots] min, max
     warmup: int = 40  # [slots] unperturbed start of each episode
 
 
