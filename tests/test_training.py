@@ -27,6 +27,7 @@ from tocd_bench_plugins.agents.tgcp import (  # noqa: E402
     BranchCommand,
     TgcpAgent,
     TgcpConfig,
+    TgcpTraining,
     fold_batch_norm,
 )
 
@@ -415,3 +416,25 @@ def test_shipped_checkpoint_loads_with_its_recipe() -> None:
         assert recipe["git_commit"] and "seed" in recipe
         assert recipe["command"].startswith("tocd-bench train")
     assert shipped_recipe["dataset"] == blob["recipe"]["dataset"]
+
+
+def test_standstill_thinning_keeps_every_moving_slot_and_a_share_of_standing_ones() -> None:
+    n = 4000
+    rng = np.random.default_rng(0)
+    speed = np.where(np.arange(n) < n // 2, 0.0, 5.0).astype(np.float32)
+    waypoints = np.zeros((n, 40, 2), np.float32)
+    waypoints[n // 4:, :, 0] = 3.0  # the second quarter stands but is told to go
+    keep = TgcpTraining(TgcpConfig(standstill_keep=0.2)).select(
+        {"speed": speed, "waypoints": waypoints}, rng)
+    staying = np.arange(n) < n // 4
+    assert keep[~staying].all()
+    assert 0.15 < keep[staying].mean() < 0.25
+
+
+def test_dataset_streams_only_the_selected_slots(data) -> None:
+    ds = Dataset(data.train)
+    selection = [np.array([0, 5, 7]), np.array([2])]
+    got = [(s["episode"], s["slot"]) for s in ds.samples(selection=selection)]
+    assert got == [(0, 0), (0, 5), (0, 7), (1, 2)]
+    shuffled = [(s["episode"], s["slot"]) for s in ds.samples(shuffle=True, selection=selection)]
+    assert sorted(shuffled) == got
