@@ -12,7 +12,6 @@ from __future__ import annotations
 import hashlib
 import math
 import time
-from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -176,7 +175,6 @@ class ClosedLoop:
         weather: str,
         repetition: int,
         base_seed: int,
-        on_slots: Callable[[int], None] | None = None,
     ) -> dict[str, Any]:
         """Drive one episode; returns its result row (see :mod:`tocd_bench.results`)."""
         seed = episode_seed(base_seed, town, route, weather, repetition)
@@ -273,13 +271,9 @@ class ClosedLoop:
             stats.stage_s["world"] += t2 - t1
             stats.stage_s["score"] += clock() - t2
             slot += 1
-            if on_slots is not None and slot % 100 == 0:
-                on_slots(100)
             completed, reason = episode_end(terminated, truncated, reason, slot, self.max_slots)
             if completed or reason is not None:
                 break
-        if on_slots is not None:
-            on_slots(slot % 100)
 
         score = tracker.finish(completed, reason)
         wall = time.perf_counter() - started

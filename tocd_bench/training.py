@@ -337,6 +337,7 @@ class Trainer:
                     write_curves(self.history, self.out)
                     t_log = time.perf_counter()  # the rate counts training, not this
                 bar.update(task, completed=self.step)
+            batches.close()  # stops the prefetch thread now, not when collected
         checkpoint.save(self.out / MODEL, self.t.kind, self.t.plugin, self.t.meta(),
                         self.model.state_dict(), self._recipe())
         atomic_write(self.out / RECIPE,
