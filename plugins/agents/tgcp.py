@@ -171,12 +171,13 @@ class TgcpAgent(Agent):
         waypoints = out["waypoints"][0].numpy()
         traj = self._trajectory_command(waypoints, float(m.speed))
         accel = float(ctrl[1])
-        # both branches' throttles are capped, so their blend is too
-        control = BranchCommand(float(ctrl[0]), min(max(accel, 0.0), self.cfg.max_throttle),
+        control = BranchCommand(float(ctrl[0]), max(accel, 0.0),
                                 -accel if accel < -0.05 else 0.0)
         turning = abs(traj.steer) > self.cfg.turning_steer
         lam = self.cfg.lambda_c
         action = traj.blend(control, lam) if turning else control.blend(traj, lam)
+        action = Action(steer=action.steer, throttle=min(action.throttle, self.cfg.max_throttle),
+                        brake=action.brake)
         self.last_output = {"waypoints": waypoints, "traj": traj, "ctrl": control,
                             "turning": turning}
         return action
