@@ -198,7 +198,7 @@ class Light:
     n_phases: int
     stop_line: np.ndarray  # [2, 2] [m]
     heading: float  # direction of travel through the stop line [rad]
-    pole: np.ndarray  # [2] pole position on the kerb [m]
+    pole: np.ndarray  # [2] pole position on the far-side kerb, across the junction [m]
 
 
 class Town:
@@ -368,7 +368,11 @@ class Town:
                 rn = np.array([np.sin(h), -np.cos(h)])
                 end = poly[-1]
                 line = np.stack([end - rn * LANE_WIDTH / 2, end + rn * LANE_WIDTH / 2])
-                pole = end + rn * (LANE_WIDTH / 2 + SHOULDER + 0.6)
+                # far-side signal, as in US towns: a car waiting at the stop line still has
+                # its light in view (a near-side pole is behind the camera there)
+                across = float((self.nodes[v] - end) @ np.array([np.cos(h), np.sin(h)]))
+                pole = (end + np.array([np.cos(h), np.sin(h)]) * (across + ROAD_HALF + 1.0)
+                        + rn * (LANE_WIDTH / 2 + SHOULDER + 0.6))
                 lid = len(self.lights)
                 self.lights.append(Light(lid, v, lane, phase, len(incoming), line, h, pole))
                 self.lane_light[lane] = lid
