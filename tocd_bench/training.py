@@ -19,13 +19,13 @@ Outputs in ``train.out`` (default: the job's run dir)::
 from __future__ import annotations
 
 import abc
+import dataclasses
 import json
 import math
 import queue
 import threading
 import time
 from collections.abc import Iterator
-from dataclasses import asdict
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -400,13 +400,39 @@ def train_job(cfg: DictConfig) -> str:
     return run_job(cfg, "train", {"train.seed": int(cfg.train.seed)}, _train)
 
 
+def resolve_target(target: str | None, built: dict[str, Any], named: set[str]) -> str:
+    """The plugin kind ``tocd-bench train`` trains: ``train.target``, or else the one kind
+    chosen on the command line (``codec=jscc_ae``) whose plugin can train, else the agent.
+
+    Raises
+    ------
+    ValueError
+        One line when the kind is unknown or the choice is ambiguous.
+    """
+    from tocd_bench.base import Plugin
+
+    if target is not None:
+        if target not in built:
+            raise ValueError(f"train.target={target!r} is not a plugin kind; choose from "
+                             f"{sorted(built)}")
+        return target
+    can_train = [k for k in sorted(named & set(built))
+                 if type(built[k]).trainable is not Plugin.trainable]
+    if len(can_train) > 1:
+        raise ValueError(f"both {' and '.join(can_train)} can be trained: set train.target="
+                         f"{can_train[0]} (or {', '.join(can_train[1:])})")
+    return can_train[0] if can_train else "agent"
+
+
 def _train(cfg: DictConfig, job: Job) -> None:
+    from hydra.core.hydra_config import HydraConfig
+
     tc = to_dataclass(TrainConfig, cfg.train)
     check_config(tc)
     built = build_plugins(cfg, job)
-    if tc.target not in built:
-        raise ValueError(f"train.target={tc.target!r} is not a plugin kind; choose from "
-                         f"{sorted(built)}")
+    overrides = list(HydraConfig.get().overrides.task)
+    named = {o.split("=", 1)[0].lstrip("+~") for o in overrides if "=" in o}
+    tc = dataclasses.replace(tc, target=resolve_target(tc.target, built, named))
     plugin = built[tc.target]
     trainable = plugin.trainable(built)
     if trainable is None:
@@ -418,12 +444,10 @@ def _train(cfg: DictConfig, job: Job) -> None:
     for d in (data, val):
         if d is not None:
             trainable.check(d)
-    from hydra.core.hydra_config import HydraConfig
-
     out = Path(tc.out) if tc.out else job.out
     out.mkdir(parents=True, exist_ok=True)
     recipe = {
-        "command": " ".join(["tocd-bench train", *HydraConfig.get().overrides.task]),
+        "command": " ".join(["tocd-bench train", *overrides]),
         "config": OmegaConf.to_container(cfg, resolve=True),
         "seed": tc.seed,
         "dataset": {"folder": str(tc.data), "content_hash": data.content_hash,
@@ -433,14 +457,14 @@ def _train(cfg: DictConfig, job: Job) -> None:
                                                  "samples": len(val)},
         "git_commit": git_commit(),
         "versions": collect_versions(),
-        "train_config": asdict(tc),
+        "train_config": dataclasses.asdict(tc),
     }
     trainer = Trainer(trainable, tc, data, val, out, recipe, progress=job.progress)
     if tc.resume:
         trainer.resume(Path(tc.resume))
     final = trainer.fit()
     job.episodes.append(final)
-    job.extra["training"] = {"out": str(out), "steps": trainer.step,
+    job.extra["training"] = {"target": tc.target, "out": str(out), "steps": trainer.step,
                              "wall_time_s": round(trainer.elapsed, 1),
                              "samples_per_s": round(trainer.step * tc.batch_size /
                                                     max(trainer.elapsed, 1e-9), 1),

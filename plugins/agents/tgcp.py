@@ -63,7 +63,7 @@ class TgcpConfig(PluginConfig):
     slot: float = 0.05  # [s] slot duration tau
     threads: int | None = 1  # torch intra-op threads at run time; null: torch's default
     # training: network sizes, label sampling, loss weights (run time uses the checkpoint's)
-    standstill_keep: float = 0.2  # share of "standing and staying" slots trained on
+    standstill_keep: float = 0.05  # share of "standing and staying" slots trained on
     waypoint_stride: int = 10  # [slots] between waypoints (TCP: 0.5 s)
     ctrl_stride: int = 5  # [slots] between future control steps
     net: TgcpNetConfig = field(default_factory=TgcpNetConfig)
@@ -176,8 +176,14 @@ class TgcpAgent(Agent):
         turning = abs(traj.steer) > self.cfg.turning_steer
         lam = self.cfg.lambda_c
         action = traj.blend(control, lam) if turning else control.blend(traj, lam)
-        action = Action(steer=action.steer, throttle=min(action.throttle, self.cfg.max_throttle),
-                        brake=action.brake)
+        # a driver never presses both pedals: the blend of one branch's throttle and the
+        # other's brake would cancel out and leave the car standing through a green light
+        throttle, brake = action.throttle, action.brake
+        if throttle > brake:
+            throttle, brake = min(throttle, self.cfg.max_throttle), 0.0
+        else:
+            throttle = 0.0
+        action = Action(steer=action.steer, throttle=throttle, brake=brake)
         self.last_output = {"waypoints": waypoints, "traj": traj, "ctrl": control,
                             "turning": turning}
         return action

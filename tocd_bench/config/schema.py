@@ -146,7 +146,8 @@ class CollectRunConfig:
 class TrainConfig:
     """Optimisation and bookkeeping of ``tocd-bench train`` (``train.*``)."""
 
-    target: str = "agent"  # the plugin kind whose model is trained
+    target: str | None = None  # plugin kind to train; null: the trainable kind named on
+    # the command line (`train codec=jscc_ae`), else the agent
     data: str | None = None  # dataset folder (tocd-bench collect); required
     val_data: str | None = None  # held-out dataset folder (test towns); null: no validation
     epochs: int = 1

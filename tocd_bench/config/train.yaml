@@ -1,6 +1,7 @@
 # Primary config of `tocd-bench train` (fit a plugin's model on a collected dataset).
 # Keys, types and defaults are in tocd_bench/config/schema.py (TrainRunConfig); the
-# plugin kind trained is train.target (default: the agent). Outputs go to the job's run
+# plugin kind trained is train.target (default: the trainable plugin chosen on the
+# command line, `train codec=jscc_ae`, else the agent). Outputs go to the job's run
 # dir unless train.out=PATH.
 defaults:
   - train_schema

@@ -1,0 +1,186 @@
+"""Deep JSCC network shared by the JSCC codecs (and, later, the task-oriented JSCC-VIB).
+
+One architecture for every JSCC method, as the paper compares them ("the same network
+structure for fair comparison"): a convolutional encoder f_e (Bourtsoulatze et al. 2019:
+stride-2 convolutions with PReLU) whose last layer's channel count sets l_z, the per-frame
+power normalisation of the paper's constraint, and a mirrored decoder f_d. Agent-side
+models import :class:`JsccEncoder` from here (``tocd_bench_plugins.codecs._jscc_net``);
+the core knows none of it.
+
+Symbols are carried as reals: ``[B, 2 l_z]`` with complex symbol i = ``(x[2i], x[2i+1])``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+import torch
+from torch import nn
+
+DOWNSAMPLE = 16  # four stride-2 stages
+
+
+@dataclass
+class JsccNetConfig:
+    """Sizes of the JSCC network; every layer size is derived from these fields.
+
+    Parameters
+    ----------
+    image_height, image_width : int
+        Frame size [px]; both multiples of 16. The network accepts only this size.
+    l_z : int
+        Complex channel symbols per frame (the paper: 1024).
+    channels : list[int]
+        Output channels of the four stride-2 encoder stages (the decoder mirrors them).
+    variational : bool
+        The encoder outputs a mean and a log-variance per real symbol dimension
+        (JSCC-VAE, JSCC-VIB) instead of the symbols themselves (JSCC-AE).
+    """
+
+    image_height: int = 96
+    image_width: int = 256
+    l_z: int = 1024
+    channels: list[int] = field(default_factory=lambda: [32, 64, 96, 128])
+    variational: bool = False
+
+    def grid(self) -> tuple[int, int]:
+        """Height and width of the latent map [cells]."""
+        return self.image_height // DOWNSAMPLE, self.image_width // DOWNSAMPLE
+
+    def latent_channels(self) -> int:
+        """Channels of the latent map: enough cells for the ``2 l_z`` reals."""
+        h, w = self.grid()
+        return math.ceil(2 * self.l_z / (h * w))
+
+    def validate(self) -> None:
+        """Raise a one-line ``ValueError`` naming the first inconsistent field."""
+        for key in ("image_height", "image_width"):
+            value = getattr(self, key)
+            if value < DOWNSAMPLE or value % DOWNSAMPLE:
+                raise ValueError(f"codec.net.{key} must be a positive multiple of "
+                                 f"{DOWNSAMPLE}, got {value}")
+        if self.l_z < 1:
+            raise ValueError(f"codec.l_z must be >= 1, got {self.l_z}")
+        if len(self.channels) != 4 or min(self.channels) < 1:
+            raise ValueError(f"codec.net.channels must be 4 positive widths, got "
+                             f"{list(self.channels)}")
+
+    @property
+    def source_dim(self) -> int:
+        """l_x: reals per frame (H W 3)."""
+        return self.image_height * self.image_width * 3
+
+
+def _stage(c_in: int, c_out: int, kernel: int) -> list[nn.Module]:
+    return [nn.Conv2d(c_in, c_out, kernel, stride=2, padding=kernel // 2), nn.PReLU(c_out)]
+
+
+class JsccEncoder(nn.Module):
+    """f_e: image ``[B, 3, H, W]`` uint8 -> ``[B, 2 l_z]`` reals (before normalisation).
+
+    With ``variational`` the output is ``(mean, log_var)``, each ``[B, 2 l_z]``.
+    """
+
+    def __init__(self, cfg: JsccNetConfig) -> None:
+        super().__init__()
+        cfg.validate()
+        self.cfg = cfg
+        c = list(cfg.channels)
+        layers: list[nn.Module] = [*_stage(3, c[0], 5)]
+        for c_in, c_out in zip(c[:-1], c[1:], strict=True):
+            layers += _stage(c_in, c_out, 3)
+        self.net = nn.Sequential(*layers)
+        heads = 2 if cfg.variational else 1
+        self.head = nn.Conv2d(c[-1], heads * cfg.latent_channels(), 3, padding=1)
+
+    def forward(self, image: torch.Tensor) -> torch.Tensor | tuple[torch.Tensor, torch.Tensor]:
+        y = self.head(self.net(image.float() / 255.0))
+        n = 2 * self.cfg.l_z
+        if self.cfg.variational:
+            mean, log_var = y.chunk(2, dim=1)
+            return mean.flatten(1)[:, :n], log_var.flatten(1)[:, :n].clamp(-12.0, 6.0)
+        return y.flatten(1)[:, :n]
+
+
+class JsccDecoder(nn.Module):
+    """f_d: received reals ``[B, 2 l_z]`` -> image ``[B, 3, H, W]`` float in [0, 1]."""
+
+    def __init__(self, cfg: JsccNetConfig) -> None:
+        super().__init__()
+        cfg.validate()
+        self.cfg = cfg
+        c = list(cfg.channels)[::-1]
+        layers: list[nn.Module] = [nn.Conv2d(cfg.latent_channels(), c[0], 3, padding=1),
+                                   nn.PReLU(c[0])]
+        for c_in, c_out in zip(c[:-1], c[1:], strict=True):
+            layers += [nn.ConvTranspose2d(c_in, c_out, 4, stride=2, padding=1), nn.PReLU(c_out)]
+        layers += [nn.ConvTranspose2d(c[-1], 3, 4, stride=2, padding=1), nn.Sigmoid()]
+        self.net = nn.Sequential(*layers)
+
+    def forward(self, received: torch.Tensor) -> torch.Tensor:
+        cfg = self.cfg
+        h, w = cfg.grid()
+        cells = cfg.latent_channels() * h * w
+        padded = nn.functional.pad(received, (0, cells - received.shape[1]))
+        return self.net(padded.view(-1, cfg.latent_channels(), h, w))
+
+
+class JsccNet(nn.Module):
+    """f_e and f_d in one module: one state dict per checkpoint."""
+
+    def __init__(self, cfg: JsccNetConfig) -> None:
+        super().__init__()
+        self.cfg = cfg
+        self.encoder = JsccEncoder(cfg)
+        self.decoder = JsccDecoder(cfg)
+
+
+def power_normalise(x: torch.Tensor, power: float = 1.0) -> torch.Tensor:
+    r"""Scale each row of ``x`` ``[B, 2 l_z]`` so that :math:`\frac{1}{l_z}\sum_i |z_i|^2 = P`.
+
+    The paper's average power constraint, met with equality (the strongest signal).
+    """
+    l_z = x.shape[1] / 2
+    norm = x.pow(2).sum(dim=1, keepdim=True).clamp_min(1e-12).sqrt()
+    return x * (math.sqrt(l_z * power) / norm)
+
+
+def sample_latent(mean: torch.Tensor, log_var: torch.Tensor) -> torch.Tensor:
+    """Reparameterised draw ``mean + exp(log_var / 2) * eps`` (torch's RNG)."""
+    return mean + torch.exp(0.5 * log_var) * torch.randn_like(mean)
+
+
+def kl_to_standard_normal(mean: torch.Tensor, log_var: torch.Tensor) -> torch.Tensor:
+    """KL(N(mean, var) || N(0, 1)) per real dimension [nats], averaged: a scalar."""
+    return 0.5 * (mean.pow(2) + log_var.exp() - 1.0 - log_var).mean()
+
+
+def to_complex(x: np.ndarray) -> np.ndarray:
+    """``[..., 2 l_z]`` reals -> ``[..., l_z]`` complex64 symbols."""
+    pairs = np.ascontiguousarray(x, dtype=np.float32)
+    return pairs.view(np.complex64)
+
+
+def to_real(z: np.ndarray) -> np.ndarray:
+    """``[..., l_z]`` complex symbols -> ``[..., 2 l_z]`` float32 reals."""
+    return np.ascontiguousarray(z, dtype=np.complex64).view(np.float32)
+
+
+def lmmse_gain(noise_var: np.ndarray) -> np.ndarray:
+    r"""Per-real gain :math:`1 / (1 + \sigma^2_i)` that turns ZF-equalised symbols into the
+    linear MMSE estimate of a unit-power symbol: a deeply faded subcarrier, whose ZF output
+    is mostly amplified noise, then reaches the decoder near zero instead of huge.
+
+    Input
+    -----
+    noise_var : [..., l_z], float32
+        Effective noise variance of each symbol after equalisation.
+
+    Output
+    ------
+    : [..., 2 l_z], float32, to multiply :func:`to_real` of the received symbols by
+    """
+    gain = (1.0 / (1.0 + np.asarray(noise_var, np.float32))).astype(np.float32)
+    return np.repeat(gain, 2, axis=-1)

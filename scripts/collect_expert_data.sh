@@ -1,0 +1,14 @@
+#!/usr/bin/env bash
+# The expert datasets every shipped model trains on (skipped when already collected):
+# data/train, 200 episodes x 1000 slots in the training towns (~5 min on 2 cores, 9 GB);
+# data/val, 16 episodes x 600 slots in the held-out test towns (seed 1).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+bash scripts/setup.sh
+tb=.venv/bin/tocd-bench
+[ -f data/train/manifest.json ] ||
+  $tb collect collect.episodes=200 collect.max_slots=1000 collect.out=data/train
+[ -f data/val/manifest.json ] ||
+  $tb collect collect.episodes=16 collect.max_slots=600 collect.seed=1 \
+    'collect.towns=[test_town05,test_town06,test_town07,test_town08]' 'collect.routes=[0,4]' \
+    collect.out=data/val

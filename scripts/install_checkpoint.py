@@ -1,0 +1,37 @@
+"""Install a trained model as a shipped checkpoint, with its recipe beside it.
+
+    python scripts/install_checkpoint.py RUN_DIR DEST.pt SCRIPT
+
+copies RUN_DIR/model.pt to DEST.pt and writes DEST.json: the training recipe plus the
+content hash, counts, command and config of the collected datasets it used (data/train,
+data/val) and the script that reproduces it all.
+"""
+
+from __future__ import annotations
+
+import json
+import shutil
+import sys
+from pathlib import Path
+
+
+def main(run: str, dest: str, script: str) -> None:
+    run_dir, target = Path(run), Path(dest)
+    recipe = json.loads((run_dir / "recipe.json").read_text())
+    folders = {"train": recipe["dataset"]["folder"]}
+    if recipe.get("val_dataset"):
+        folders["val"] = recipe["val_dataset"]["folder"]
+    recipe["collect"] = {}
+    for name, folder in folders.items():
+        m = json.loads((Path(folder) / "manifest.json").read_text())
+        recipe["collect"][name] = {"content_hash": m["content_hash"], "counts": m["counts"],
+                                   "recipe": m["recipe"], "collect": m["config"]["collect"]}
+    recipe["script"] = script
+    target.parent.mkdir(parents=True, exist_ok=True)
+    shutil.copyfile(run_dir / "model.pt", target)
+    target.with_suffix(".json").write_text(json.dumps(recipe, indent=1, default=str) + "\n")
+    print(f"installed {target} (+ {target.with_suffix('.json').name} recipe)")
+
+
+if __name__ == "__main__":
+    main(*sys.argv[1:4])

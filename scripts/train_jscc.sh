@@ -1,0 +1,20 @@
+#!/usr/bin/env bash
+# Recipe of the shipped deep-JSCC checkpoints (plugins/codecs/checkpoints/jscc_ae.pt and
+# jscc_vae.pt): the expert frames of scripts/collect_expert_data.sh, each codec trained
+# over the OFDM channel (SNR drawn per batch from codec.train_snr_db), then installed with
+# its recipe. Training is seeded.
+#   bash scripts/train_jscc.sh [jscc_ae|jscc_vae ...]   # ~20 min per codec on 2 cores
+set -euo pipefail
+cd "$(dirname "$0")/.."
+bash scripts/collect_expert_data.sh
+mkdir -p docs/jscc
+for codec in "${@:-jscc_ae jscc_vae}"; do
+  for name in $codec; do
+    .venv/bin/tocd-bench train "codec=$name" channel=ofdm train.data=data/train \
+      train.val_data=data/val train.max_steps=4000 train.lr=1e-3 train.val_every=500 \
+      train.val_batches=10 train.log_every=25 "train.out=runs/$name"
+    .venv/bin/python scripts/install_checkpoint.py "runs/$name" \
+      "plugins/codecs/checkpoints/$name.pt" scripts/train_jscc.sh
+    cp "runs/$name/curves.png" "docs/jscc/${name}_curves.png"
+  done
+done
