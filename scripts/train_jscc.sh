@@ -11,7 +11,7 @@ mkdir -p docs/jscc
 for codec in "${@:-jscc_ae jscc_vae}"; do
   for name in $codec; do
     .venv/bin/tocd-bench train "codec=$name" channel=ofdm train.data=data/train \
-      train.val_data=data/val train.max_steps=4000 train.lr=1e-3 train.val_every=500 \
+      train.val_data=data/val train.max_steps=2800 train.lr=1e-3 train.val_every=500 \
       train.val_batches=10 train.log_every=25 "train.out=runs/$name"
     .venv/bin/python scripts/install_checkpoint.py "runs/$name" \
       "plugins/codecs/checkpoints/$name.pt" scripts/train_jscc.sh

@@ -17,7 +17,7 @@ from ._jscc import JsccCodec, JsccConfig
 
 @dataclass
 class JsccVaeConfig(JsccConfig):
-    beta: float = 1e-3  # weight of the KL term [per nat and real symbol dimension]
+    beta: float = 1e-4  # weight of the KL term [per nat and real symbol dimension]
 
 
 @register_codec("jscc_vae", config=JsccVaeConfig)
