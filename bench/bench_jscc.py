@@ -26,11 +26,11 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from _training_speed import training_speed
 from omegaconf import OmegaConf
 
 from tocd_bench import registry
 from tocd_bench.dataset import Dataset
-from tocd_bench.training import prefetch
 
 CODECS = ("jscc_ae", "jscc_vae")
 
@@ -85,40 +85,6 @@ def jpeg_baseline(frames: np.ndarray) -> None:
     print(f"baseline jpeg (quality 75), batch 1: encode {_ms(enc)}; decode {_ms(dec)}")
 
 
-def training_speed(name: str, data: Dataset, steps: int, batch_size: int) -> None:
-    codec = registry.create("codec", OmegaConf.create({"name": name}))
-    channel = registry.create("channel", OmegaConf.create({"name": "ofdm"}))
-    t = codec.trainable({"channel": channel})
-    torch.manual_seed(0)
-    model = t.model().train()
-    opt = torch.optim.AdamW(model.parameters(), lr=1e-4)
-
-    def step(batch: dict) -> None:
-        loss = t.loss(model, batch)["total"]
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        opt.step()
-
-    t0 = time.perf_counter()
-    batches = list(itertools.islice(data.batches(batch_size, shuffle=True, mix=8), steps))
-    read = len(batches) * batch_size / (time.perf_counter() - t0)
-    step(batches[0])
-    t0 = time.perf_counter()
-    for _ in range(steps):
-        step(batches[0])
-    compute = steps * batch_size / (time.perf_counter() - t0)
-    t0 = time.perf_counter()
-    source = prefetch(data.batches(batch_size, shuffle=True, seed=1, mix=8, drop_last=True))
-    for batch in itertools.islice(source, steps):
-        step(batch)
-    pipeline = steps * batch_size / (time.perf_counter() - t0)
-    print(f"{name} training, batch {batch_size}, {steps} steps, {torch.get_num_threads()} "
-          "thread(s):")
-    print(f"  baseline batch reading      : {read:6.0f} samples/s")
-    print(f"  compute (batch in memory)   : {compute:6.0f} samples/s")
-    print(f"  pipeline (streamed)         : {pipeline:6.0f} samples/s")
-
-
 def closed_loop(slots: int) -> None:
     exe = Path(sys.executable).with_name("tocd-bench")
     protocol = ["agent=tgcp", "eval.towns=[test_town05]", "eval.routes=[0]",
@@ -155,8 +121,11 @@ def main() -> None:
     for name in CODECS:
         codec_speed(name, frames)
     torch.set_num_threads(2)
+    channel = registry.create("channel", OmegaConf.create({"name": "ofdm"}))
     for name in CODECS:
-        training_speed(name, data, args.steps, args.batch_size)
+        codec = registry.create("codec", OmegaConf.create({"name": name}))
+        training_speed(name, codec.trainable({"channel": channel}), data, args.steps,
+                       args.batch_size)
     closed_loop(args.slots)
 
 

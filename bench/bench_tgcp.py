@@ -7,12 +7,8 @@ Inference, on real frames of a collected dataset, ``--threads`` torch threads:
   tensors from numpy, waypoint controller, fusion), median and p90 over ``--slots``;
 - batched: the network on batches of 8 and 32 frames, ms per frame.
 
-Training, ``tocd-bench train``'s loss + AdamW step on the agent's default network:
-
-- baseline: reading batches alone (:meth:`Dataset.batches`: shard hash, PNG decode);
-- compute: the training step on one batch held in memory (no data loading);
-- pipeline: :class:`~tocd_bench.training.Trainer`-style streaming with the prefetch
-  thread, i.e. what a training run sustains.
+Training, ``tocd-bench train``'s loss + AdamW step on the agent's default network
+(:mod:`_training_speed`: baseline batch reading, compute on a batch in memory, streamed).
 
     .venv/bin/python bench/bench_tgcp.py [--data data/val] [--checkpoint PATH] [--steps 40]
 """
@@ -25,12 +21,12 @@ import time
 
 import numpy as np
 import torch
+from _training_speed import training_speed
 from omegaconf import OmegaConf
 
 from tocd_bench import registry
 from tocd_bench.base import Delay, EdgeObservation, Measurements
 from tocd_bench.dataset import Dataset
-from tocd_bench.training import prefetch
 
 
 def _ms(samples: list[float]) -> tuple[float, float]:
@@ -96,39 +92,6 @@ def inference(data: Dataset, checkpoint: str | None, threads: int, slots: int) -
         print(f"  batched net, batch {b:2d}       : {per_frame:5.2f} ms per frame")
 
 
-def training(data: Dataset, steps: int, batch_size: int) -> None:
-    from tocd_bench_plugins.agents.tgcp import TgcpConfig, TgcpTraining
-
-    t = TgcpTraining(TgcpConfig())
-    torch.manual_seed(0)
-    model = t.model().train()
-    opt = torch.optim.AdamW(model.parameters(), lr=1e-4)
-
-    def step(batch: dict) -> None:
-        loss = t.loss(model, batch)["total"]
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        opt.step()
-
-    t0 = time.perf_counter()
-    batches = list(itertools.islice(data.batches(batch_size, shuffle=True, mix=8), steps))
-    read = len(batches) * batch_size / (time.perf_counter() - t0)
-    step(batches[0])  # warm-up
-    t0 = time.perf_counter()
-    for _ in range(steps):
-        step(batches[0])
-    compute = steps * batch_size / (time.perf_counter() - t0)
-    t0 = time.perf_counter()
-    source = prefetch(data.batches(batch_size, shuffle=True, seed=1, mix=8, drop_last=True))
-    for batch in itertools.islice(source, steps):
-        step(batch)
-    pipeline = steps * batch_size / (time.perf_counter() - t0)
-    print(f"training, batch {batch_size}, {steps} steps, {torch.get_num_threads()} thread(s):")
-    print(f"  baseline batch reading      : {read:6.0f} samples/s")
-    print(f"  compute (batch in memory)   : {compute:6.0f} samples/s")
-    print(f"  pipeline (streamed)         : {pipeline:6.0f} samples/s")
-
-
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--data", default="data/val", help="a tocd-bench collect dataset")
@@ -142,7 +105,9 @@ def main() -> None:
     for threads in (1, 2):
         inference(data, args.checkpoint, threads, args.slots)
     torch.set_num_threads(2)
-    training(data, args.steps, args.batch_size)
+    from tocd_bench_plugins.agents.tgcp import TgcpConfig, TgcpTraining
+
+    training_speed("tgcp", TgcpTraining(TgcpConfig()), data, args.steps, args.batch_size)
 
 
 if __name__ == "__main__":

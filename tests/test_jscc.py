@@ -263,3 +263,24 @@ def test_short_training_lowers_the_loss_and_ships_a_codec(tmp_path, data, name) 
     image = frames(1)[0]
     decoded = codec.decode(codec.encode(image), None)
     assert decoded.image.shape == image.shape and decoded.image.dtype == np.uint8
+
+
+@pytest.mark.parametrize("name", sorted(CODECS))
+def test_shipped_checkpoint_codes_a_camera_frame(name) -> None:
+    cls, config = CODECS[name]
+    codec = cls(config(name=name))
+    path = codec.checkpoint_path
+    assert path.is_file(), f"no shipped checkpoint {path}: run scripts/train_jscc.sh"
+    assert path.stat().st_size <= 20 * 1024 * 1024
+    assert codec.version().split("+")[1] != "none"
+    frame = np.random.default_rng(0).integers(0, 256, (96, 256, 3), dtype=np.uint8)
+    z = codec.encode(frame).symbols
+    assert z.shape == (1024,)
+    np.testing.assert_allclose((np.abs(z) ** 2).mean(), 1.0, rtol=1e-5)
+    assert codec.decode(Payload(symbols=z), None).image.shape == frame.shape
+
+    recipe = json.loads(path.with_suffix(".json").read_text())
+    assert recipe["script"] == "scripts/train_jscc.sh"
+    assert recipe["command"].startswith(f"tocd-bench train codec={name}")
+    assert recipe["collect"]["train"]["content_hash"] == recipe["dataset"]["content_hash"]
+    assert checkpoint.load(path, "codec", name)["recipe"]["dataset"] == recipe["dataset"]

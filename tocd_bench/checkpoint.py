@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import io
 import os
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -114,6 +115,33 @@ def load_weights(model: Any, blob: dict[str, Any], path: str | os.PathLike[str],
         text = " ".join(str(exc).split())[:200]
         fix = f"; {hint}" if hint else ""
         raise CheckpointError(f"checkpoint {path} does not fit the model ({text}){fix}") from exc
+
+
+def load_model(path: str | os.PathLike[str], kind: str, plugin: str,
+               build: Callable[[dict[str, Any]], Any], meta: dict[str, Any] | None = None,
+               hint: str = "") -> Any:
+    """:func:`load`, then ``build(checkpoint meta)`` -> model and :func:`load_weights`.
+
+    A ``build`` that raises ``KeyError``, ``TypeError`` or ``ValueError`` on the meta gives
+    a one-line :class:`CheckpointError` too.
+    """
+    blob = load(path, kind, plugin, meta, hint)
+    try:
+        model = build(blob["meta"])
+    except (KeyError, TypeError, ValueError) as exc:
+        fix = f"; {hint}" if hint else ""
+        raise CheckpointError(f"checkpoint {path}: bad meta ({exc}){fix}") from exc
+    load_weights(model, blob, path, hint)
+    return model
+
+
+def digest(path: str | os.PathLike[str]) -> str:
+    """First 12 hex digits of the file's SHA-256 (``none`` when missing): plugin versions
+    include it, since other weights give other results."""
+    import hashlib
+
+    path = Path(path)
+    return hashlib.sha256(path.read_bytes()).hexdigest()[:12] if path.is_file() else "none"
 
 
 def plain(value: Any) -> Any:

@@ -112,11 +112,9 @@ class TgcpAgent(Agent):
 
     def version(self) -> str:
         """Plugin version and the checkpoint's hash: other weights, other results."""
-        import hashlib
+        from tocd_bench import checkpoint
 
-        path = self.checkpoint_path
-        digest = hashlib.sha256(path.read_bytes()).hexdigest()[:12] if path.is_file() else "none"
-        return f"{__version__}+{digest}"
+        return f"{__version__}+{checkpoint.digest(self.checkpoint_path)}"
 
     def _load(self) -> None:
         import torch
@@ -124,18 +122,13 @@ class TgcpAgent(Agent):
 
         from tocd_bench import checkpoint
 
-        path = self.checkpoint_path
-        blob = checkpoint.load(path, "agent", "tgcp", hint=TRAIN_HINT)
-        meta = blob["meta"]
-        try:
-            net_cfg = TgcpNetConfig(**meta["net"])
+        def build(meta: dict[str, Any]) -> TgcpNet:
             self._meta = {"waypoint_stride": int(meta["waypoint_stride"]),
                           "ctrl_stride": int(meta["ctrl_stride"])}
-            net = TgcpNet(net_cfg)
-        except (KeyError, TypeError, ValueError) as exc:
-            raise checkpoint.CheckpointError(f"checkpoint {path}: bad meta ({exc}); "
-                                             f"{TRAIN_HINT}") from exc
-        checkpoint.load_weights(net, blob, path, hint=TRAIN_HINT)
+            return TgcpNet(TgcpNetConfig(**meta["net"]))
+
+        net = checkpoint.load_model(self.checkpoint_path, "agent", "tgcp", build,
+                                    hint=TRAIN_HINT)
         if self.cfg.threads is not None:
             torch.set_num_threads(int(self.cfg.threads))
         self._net = fold_batch_norm(net.eval())

@@ -17,7 +17,6 @@ one model serves every test SNR.
 from __future__ import annotations
 
 import dataclasses
-import hashlib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, ClassVar
@@ -88,26 +87,19 @@ class JsccCodec(Codec):
 
     def version(self) -> str:
         """Plugin version and the checkpoint's hash: other weights, other results."""
-        path = self.checkpoint_path
-        digest = hashlib.sha256(path.read_bytes()).hexdigest()[:12] if path.is_file() else "none"
-        return f"1+{digest}"
+        from tocd_bench import checkpoint
+
+        return f"1+{checkpoint.digest(self.checkpoint_path)}"
 
     def _load(self) -> None:
         import torch
 
         from tocd_bench import checkpoint
 
-        path, hint = self.checkpoint_path, self.train_hint()
-        blob = checkpoint.load(path, "codec", self.cfg.name,
-                               meta={"l_z": self.cfg.l_z, "variational": self.variational},
-                               hint=hint)
-        try:
-            net_cfg = JsccNetConfig(**blob["meta"]["net"])
-            net = JsccNet(net_cfg)
-        except (KeyError, TypeError, ValueError) as exc:
-            raise checkpoint.CheckpointError(f"checkpoint {path}: bad meta ({exc}); "
-                                             f"{hint}") from exc
-        checkpoint.load_weights(net, blob, path, hint=hint)
+        net = checkpoint.load_model(
+            self.checkpoint_path, "codec", self.cfg.name,
+            lambda meta: JsccNet(JsccNetConfig(**meta["net"])),
+            meta={"l_z": self.cfg.l_z, "variational": self.variational}, hint=self.train_hint())
         if self.cfg.threads is not None:
             torch.set_num_threads(int(self.cfg.threads))
         self._encoder, self._decoder = net.encoder.eval(), net.decoder.eval()
