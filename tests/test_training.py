@@ -345,8 +345,14 @@ def test_act_fuses_the_branches_into_a_valid_action(trained, lambda_c) -> None:
         out = agent.last_output
         assert out["waypoints"].shape == (SMALL.n_waypoints, 2)
         assert out["turning"] == (abs(out["traj"].steer) > agent.cfg.turning_steer)
+        trusted, other = ((out["traj"], out["ctrl"]) if out["turning"]
+                          else (out["ctrl"], out["traj"]))
+        blend = trusted.blend(other, lambda_c)  # the paper's fusion, then one pedal
+        if blend.throttle > blend.brake:
+            assert (action.throttle, action.brake) == (min(blend.throttle, 0.75), 0.0)
+        else:
+            assert (action.throttle, action.brake) == (0.0, blend.brake)
         if lambda_c == 1.0:  # all weight on the trusted branch
-            trusted = out["traj"] if out["turning"] else out["ctrl"]
             assert action.steer == pytest.approx(trusted.steer)
             assert action.throttle == pytest.approx(min(trusted.throttle, 0.75))
             assert action.brake == pytest.approx(trusted.brake)

@@ -12,8 +12,10 @@ that arrived (raw, or decoded by any image codec) and m_t, and fuses two command
 
 The paper's fusion (eq. ``eq_command_combined`` with delta = 0): when turning (the
 trajectory steer exceeds ``turning_steer``) ``lambda_c * traj + (1 - lambda_c) * ctrl``,
-otherwise ``lambda_c * ctrl + (1 - lambda_c) * traj``. The agent is not delay-aware (the
-paper's TGCP row): it acts for the current slot on the frame it received, however old.
+otherwise ``lambda_c * ctrl + (1 - lambda_c) * traj``. Of the blended pedals only the larger
+is applied (throttle capped at ``max_throttle``), so one branch's brake cannot cancel the
+other's throttle into a car that stands still. The agent is not delay-aware (the paper's
+TGCP row): it acts for the current slot on the frame it received, however old.
 
 Weights come from ``checkpoint`` (default: the shipped ``checkpoints/tgcp.pt``, made by
 ``tocd-bench collect`` + ``tocd-bench train agent=tgcp``, recipe beside it); the network
