@@ -3,7 +3,7 @@
 # expert dataset, train, install the weights and their recipe. Same commit + seeds give the
 # same datasets (content hashes in the recipe); training is seeded (float rounding in
 # multi-threaded kernels can still differ across machines).
-#   bash scripts/train_tgcp.sh            # ~5 min collecting + ~25 min training on 2 cores
+#   bash scripts/train_tgcp.sh            # ~5 min collecting + ~28 min training on 2 cores
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/collect_expert_data.sh
