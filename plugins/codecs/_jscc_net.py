@@ -67,11 +67,6 @@ class JsccNetConfig:
             raise ValueError(f"codec.net.channels must be 4 positive widths, got "
                              f"{list(self.channels)}")
 
-    @property
-    def source_dim(self) -> int:
-        """l_x: reals per frame (H W 3)."""
-        return self.image_height * self.image_width * 3
-
 
 def _stage(c_in: int, c_out: int, kernel: int) -> list[nn.Module]:
     return [nn.Conv2d(c_in, c_out, kernel, stride=2, padding=kernel // 2), nn.PReLU(c_out)]
