@@ -4,7 +4,8 @@
 
 copies RUN_DIR/model.pt to DEST.pt and writes DEST.json: the training recipe plus the
 content hash, counts, command and config of the collected datasets it used (data/train,
-data/val) and the script that reproduces it all.
+data/val, and the parts of a union such as data/train + data/dagger) and the script that
+reproduces it all.
 """
 
 from __future__ import annotations
@@ -18,7 +19,9 @@ from pathlib import Path
 def main(run: str, dest: str, script: str) -> None:
     run_dir, target = Path(run), Path(dest)
     recipe = json.loads((run_dir / "recipe.json").read_text())
-    folders = {"train": recipe["dataset"]["folder"]}
+    parts = recipe["dataset"].get("parts")
+    folders = ({f"train{i}": p["folder"] for i, p in enumerate(parts)} if parts
+               else {"train": recipe["dataset"]["folder"]})
     if recipe.get("val_dataset"):
         folders["val"] = recipe["val_dataset"]["folder"]
     recipe["collect"] = {}

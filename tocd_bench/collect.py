@@ -8,8 +8,11 @@ delay. Perturbed episodes add steering noise to the executed command for short
 windows (:class:`~tocd_bench.config.schema.PerturbConfig`), so that the frames show
 the car off the lane centre and the expert's correction; the recorded label is
 always the expert's own action (``action``), the noisy command is kept beside it
-(``executed``) with the ``perturbed`` flag. Episodes end as in the closed loop (route
-completed, the score's deviation / blocked / timeout rules, ``collect.max_slots``).
+(``executed``) with the ``perturbed`` flag. With ``collect.dagger.driver`` another agent
+(a learner) drives most control windows and the labeller still labels every slot
+(:class:`~tocd_bench.config.schema.DaggerConfig`): the on-policy data of DAgger.
+Episodes end as in the closed loop (route completed, the score's deviation / blocked /
+timeout rules, ``collect.max_slots``).
 
 Every episode becomes one shard of a :mod:`tocd_bench.dataset` folder: by default
 the job's Hydra run dir (``hydra.run.dir``), or ``collect.out=PATH``. The job's
@@ -34,7 +37,7 @@ import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
 from tocd_bench.base import Action, Agent, Delay, EdgeObservation, World
-from tocd_bench.config.schema import CollectConfig, PerturbConfig
+from tocd_bench.config.schema import CollectConfig, DaggerConfig, PerturbConfig
 from tocd_bench.dataset import MANIFEST, DatasetError, DatasetWriter
 from tocd_bench.loop import episode_end, episode_seed
 from tocd_bench.progress import progress_bar
@@ -43,7 +46,6 @@ from tocd_bench.runner import Job, build_plugins, run_job, to_dataclass
 from tocd_bench.score import ScoreConfig, ScoreTracker
 from tocd_bench.transport import plugin_error
 
-_PERTURB_STREAM = 5  # child of the episode's SeedSequence after the loop's five
 
 @dataclass
 class EpisodeData:
@@ -80,6 +82,12 @@ def check_config(cc: CollectConfig) -> None:
     if len(p.magnitude) != 2 or not 0.0 <= p.magnitude[0] <= p.magnitude[1]:
         raise ValueError(f"collect.perturb.magnitude must be [min, max] with "
                          f"0 <= min <= max, got {list(p.magnitude)}")
+    d: DaggerConfig = cc.dagger
+    if not 0.0 <= d.beta <= 1.0:
+        raise ValueError(f"collect.dagger.beta must be in [0, 1], got {d.beta}")
+    if len(d.window) != 2 or not 1 <= d.window[0] <= d.window[1]:
+        raise ValueError(f"collect.dagger.window must be [min, max] slots with "
+                         f"1 <= min <= max, got {list(d.window)}")
 
 
 def episode_plan(world: World, cc: CollectConfig) -> list[dict[str, Any]]:
@@ -112,15 +120,21 @@ def episode_plan(world: World, cc: CollectConfig) -> list[dict[str, Any]]:
 
 def drive_episode(
     world: World, agent: Agent, names: dict[str, str], ep: dict[str, Any],
-    cc: CollectConfig, score: ScoreConfig, on_slot: Any = None,
+    cc: CollectConfig, score: ScoreConfig, on_slot: Any = None, driver: Agent | None = None,
 ) -> EpisodeData:
-    """Drive one planned episode with the labeller and record it.
+    """Drive one planned episode with the labeller (or, in its control windows, with
+    ``driver``) and record it.
 
     ``on_slot()`` is called after every slot (progress).
     """
-    world_ss, _, _, agent_ss, _, perturb_ss = np.random.SeedSequence(ep["seed"]).spawn(6)
+    # the loop's five streams, then the perturbation's and the control windows'
+    world_ss, _, _, agent_ss, _, perturb_ss, dagger_ss = \
+        np.random.SeedSequence(ep["seed"]).spawn(7)
     agent.seed(np.random.default_rng(agent_ss))
     rng = np.random.default_rng(perturb_ss)
+    dagger_rng = np.random.default_rng(dagger_ss)
+    if driver is not None:
+        driver.seed(np.random.default_rng(agent_ss))
     options = {"town": ep["town"], "route": ep["route"], "weather": ep["weather"]}
     try:
         obs, info = world.reset(int(world_ss.generate_state(1)[0]), options)
@@ -129,6 +143,11 @@ def drive_episode(
     except Exception as exc:
         raise plugin_error(names, "world", exc) from exc
     agent.reset(info["route"])
+    if driver is not None:
+        try:
+            driver.reset(info["route"])
+        except Exception as exc:
+            raise plugin_error({"agent": names["driver"]}, "agent", exc) from exc
     tracker = ScoreTracker(score, info["route"], world.tau)
     p = cc.perturb
     perturbed_episode = bool(rng.random() < p.episode_prob)
@@ -138,6 +157,8 @@ def drive_episode(
         "target_speed", "waypoints", "plan_speeds")}
     images: list[np.ndarray] = []
     window, offset, braking = 0, 0.0, False
+    d = cc.dagger
+    control, labeller_drives = 0, True  # slots left in the control window, and whose it is
     completed, reason, slot = False, None, 0
     started = time.perf_counter()
     while True:
@@ -156,13 +177,25 @@ def drive_episode(
             span = p.brake_duration if braking else p.duration
             window = int(rng.integers(span[0], span[1] + 1))
             offset = float(rng.choice((-1.0, 1.0)) * rng.uniform(p.magnitude[0], p.magnitude[1]))
-        noisy = window > 0
-        if not noisy:
-            executed = label
+        command = label
+        if driver is not None:
+            if control == 0:
+                control = int(dagger_rng.integers(d.window[0], d.window[1] + 1))
+                labeller_drives = bool(dagger_rng.random() < d.beta)
+            control -= 1
+            if not labeller_drives:
+                try:
+                    command = driver.act(edge).clipped()
+                except Exception as exc:
+                    raise plugin_error({"agent": names["driver"]}, "agent", exc) from exc
+        noisy = window > 0 or command is not label
+        if window == 0:
+            executed = command
         elif braking:
-            executed = Action(label.steer, 0.0, 1.0)
+            executed = Action(command.steer, 0.0, 1.0)
         else:
-            executed = Action(label.steer + offset, label.throttle, label.brake).clipped()
+            executed = Action(command.steer + offset, command.throttle,
+                              command.brake).clipped()
         window = max(window - 1, 0)
         images.append(obs.image.copy())  # the contract does not promise a fresh buffer
         for key, value in (
@@ -195,7 +228,7 @@ def drive_episode(
 def record_episodes(
     world: World, agent: Agent, names: dict[str, str], plan: list[dict[str, Any]],
     cc: CollectConfig, score: ScoreConfig, folder: Path,
-    on_slot: Any = None, on_episode: Any = None,
+    on_slot: Any = None, on_episode: Any = None, driver: Agent | None = None,
 ) -> DatasetWriter:
     """Drive ``plan`` and write one shard per episode into ``folder`` (no manifest yet).
 
@@ -218,7 +251,7 @@ def record_episodes(
 
     with ThreadPoolExecutor(max_workers=1, thread_name_prefix="shard-writer") as pool:
         for ep in plan:
-            data = drive_episode(world, agent, names, ep, cc, score, on_slot)
+            data = drive_episode(world, agent, names, ep, cc, score, on_slot, driver)
             if writer is None:
                 writer = DatasetWriter(folder, data.images[0].shape,
                                        data.arrays["waypoints"].shape[1], cc.future_slots)
@@ -249,6 +282,7 @@ def _collect(cfg: DictConfig, job: Job) -> None:
         raise ValueError(f"agent {names['agent']!r} has no last_plan (action, waypoints, "
                          "speeds, target_speed): collect needs a labelling agent, e.g. "
                          "agent=expert")
+    driver = _driver(cfg, job)
     plan = episode_plan(world, cc)
     folder = Path(cc.out) if cc.out else job.out
     if (folder / MANIFEST).exists():  # before driving, not after the first episode
@@ -274,7 +308,7 @@ def _collect(cfg: DictConfig, job: Job) -> None:
                             rate=slots / max(time.perf_counter() - started, 1e-9))
 
         writer = record_episodes(world, agent, names, plan, cc, score, folder,
-                                 on_slot, on_episode)
+                                 on_slot, on_episode, driver)
     world.close()
     wall = time.perf_counter() - started
     from hydra.core.hydra_config import HydraConfig
@@ -295,6 +329,27 @@ def _collect(cfg: DictConfig, job: Job) -> None:
                                                               "perturbed_slots", "bytes")},
                             "frames_per_s": recipe["frames_per_s"]}
     _closing_note(job.progress, folder, manifest, wall)
+
+
+def _driver(cfg: DictConfig, job: Job) -> Agent | None:
+    """The DAgger driver that ``collect.dagger.driver`` names (its version recorded), or None."""
+    from tocd_bench import registry
+
+    spec = cfg.collect.dagger.driver
+    if spec is None:
+        return None
+    if isinstance(spec, str):
+        spec = OmegaConf.create({"name": spec})
+    if not isinstance(spec, DictConfig) or "name" not in spec:
+        raise ValueError("collect.dagger.driver must name an agent: "
+                         "'collect.dagger.driver={name:tgcp}' (or null)")
+    driver = registry.create("agent", spec)
+    if not isinstance(driver, Agent):
+        raise ValueError(f"collect.dagger.driver {spec.name!r} is not an agent")
+    job.choices["driver"] = str(spec.name)
+    job.versions.setdefault("plugins", {})["driver"] = {"name": str(spec.name),
+                                                        "version": driver.version()}
+    return driver
 
 
 def _closing_note(show: bool, folder: Path, manifest: dict[str, Any], wall: float) -> None:

@@ -30,6 +30,7 @@ This module knows no plugin: the collector (:mod:`tocd_bench.collect`) fills it.
 
 from __future__ import annotations
 
+import copy
 import hashlib
 import io
 import json
@@ -83,7 +84,8 @@ def slot_fields(plan_slots: int, future_slots: int) -> dict[str, FieldSpec]:
         "timestamp": FieldSpec("int32", (), "capture slot t (m_t)"),
         "action": FieldSpec(f4, (3,), "label: the expert's steer, throttle, brake"),
         "executed": FieldSpec(f4, (3,), "the command the car executed (label + noise)"),
-        "perturbed": FieldSpec("bool", (), "steering noise was injected at this slot"),
+        "perturbed": FieldSpec("bool", (), "the executed command is not the label (a noise "
+                               "window, or another driver: collect.dagger)"),
         "target_speed": FieldSpec(f4, (), "the expert's target speed [m/s]"),
         "waypoints": FieldSpec(f4, (plan_slots, 2), "planned positions at t+1..t+P, ego [m]"),
         "plan_speeds": FieldSpec(f4, (plan_slots,), "planned speeds at t+1..t+P [m/s]"),
@@ -345,6 +347,7 @@ class Dataset:
                                    f"{s['bytes']} (truncated or replaced)")
         self.manifest = m
         self.shards = shards
+        self.paths = [self.folder / s["file"] for s in shards]
         if verify:
             self.verify()
 
@@ -357,8 +360,7 @@ class Dataset:
         return int(self.manifest["counts"]["slots"])
 
     def _read(self, i: int) -> bytes:
-        s = self.shards[i]
-        f = self.folder / s["file"]
+        s, f = self.shards[i], self.paths[i]
         try:
             data = f.read_bytes()
         except OSError as exc:
@@ -375,8 +377,7 @@ class Dataset:
     def load_shard(self, i: int) -> dict[str, Any]:
         """Shard ``i`` checked and parsed: field arrays ``[n, ...]``, ``png`` and
         ``png_offsets`` (frames still encoded), and its ids."""
-        s = self.shards[i]
-        f = self.folder / s["file"]
+        s, f = self.shards[i], self.paths[i]
         try:
             with np.load(io.BytesIO(self._read(i)), allow_pickle=False) as z:
                 arrays = {k: z[k] for k in z.files}
@@ -399,7 +400,7 @@ class Dataset:
     def read_fields(self, i: int, names: Sequence[str]) -> dict[str, np.ndarray]:
         """Some per-slot arrays of shard ``i``, read without its frames or a hash check
         (for planning a selection over a whole set; :meth:`load_shard` checks the hash)."""
-        f = self.folder / self.shards[i]["file"]
+        f = self.paths[i]
         try:
             with np.load(f, allow_pickle=False) as z:
                 return {k: z[k] for k in names}
@@ -462,6 +463,54 @@ class Dataset:
                 chunk = []
         if chunk and not drop_last:
             yield _stack(chunk)
+
+
+def open_datasets(folders: str | os.PathLike[str] | Sequence[str | os.PathLike[str]],
+                  verify: bool = True) -> Dataset:
+    """One dataset folder, or several read as one set (their shards in the order given).
+
+    The parts must share the frame size and the per-slot fields (the same ``collect``
+    settings for plan and future lengths); e.g. the expert's set and an on-policy
+    (``collect.dagger``) set. The union's ``content_hash`` hashes the parts' hashes in
+    order, so another mix or order is another training set.
+
+    Raises
+    ------
+    DatasetError
+        One line naming the part that does not match the first.
+    """
+    if isinstance(folders, (str, os.PathLike)):
+        return Dataset(folders, verify)
+    parts = [Dataset(f, verify) for f in folders]
+    if not parts:
+        raise DatasetError("no dataset folder given")
+    if len(parts) == 1:
+        return parts[0]
+    first = parts[0]
+    for d in parts[1:]:
+        if d.image_shape != first.image_shape or d.fields != first.fields:
+            raise DatasetError(f"dataset {d.folder} does not match {first.folder}: frames "
+                               f"{d.image_shape} vs {first.image_shape}, fields must be equal "
+                               "(collect both with the same world and collect.future_slots)")
+    union = copy.copy(first)
+    union.folder = Path(" + ".join(str(d.folder) for d in parts))
+    union.shards = [s for d in parts for s in d.shards]
+    union.paths = [p for d in parts for p in d.paths]
+    union.manifest = {**first.manifest, "counts": _sum_counts([d.manifest["counts"]
+                                                                for d in parts]),
+                      "content_hash": _sha256("+".join(d.content_hash for d in parts).encode()),
+                      "parts": [{"folder": str(d.folder), "content_hash": d.content_hash,
+                                 "counts": d.manifest["counts"]} for d in parts]}
+    return union
+
+
+def _sum_counts(counts: list[dict[str, Any]]) -> dict[str, Any]:
+    """Manifest counts added up key by key (numbers, and the per-town / per-weather tables)."""
+    out: dict[str, Any] = {}
+    for c in counts:
+        for k, v in c.items():
+            out[k] = _sum_counts([out.get(k, {}), v]) if isinstance(v, dict) else out.get(k, 0) + v
+    return out
 
 
 def _stack(samples: list[dict[str, Any]]) -> dict[str, np.ndarray]:

@@ -34,7 +34,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from tocd_bench import checkpoint
 from tocd_bench.config.schema import TrainConfig
-from tocd_bench.dataset import Dataset
+from tocd_bench.dataset import Dataset, open_datasets
 from tocd_bench.results import atomic_write, collect_versions, git_commit
 from tocd_bench.runner import Job, build_plugins, run_job, to_dataclass
 
@@ -94,6 +94,9 @@ def check_config(tc: TrainConfig) -> None:
     for key in ("epochs", "batch_size", "log_every", "val_every", "mix"):
         if getattr(tc, key) < 1:
             raise ValueError(f"train.{key} must be >= 1, got {getattr(tc, key)}")
+    if tc.resume and tc.init:
+        raise ValueError("train.resume and train.init are exclusive: resume continues a run, "
+                         "init starts a new one from its weights")
     if tc.max_steps is not None and tc.max_steps < 1:
         raise ValueError(f"train.max_steps must be >= 1 or null, got {tc.max_steps}")
     if not tc.lr > 0 or tc.weight_decay < 0 or tc.warmup_steps < 0:
@@ -233,6 +236,13 @@ class Trainer:
         except (KeyError, ValueError, TypeError, RuntimeError) as exc:
             raise checkpoint.CheckpointError(f"checkpoint {path}: bad training state "
                                              f"({exc})") from exc
+
+    def init_weights(self, path: Path) -> None:
+        """Start from the weights of checkpoint ``path`` (same plugin and sizes); the
+        optimiser, schedule and step start afresh."""
+        blob = checkpoint.load(path, self.t.kind, self.t.plugin, self.t.meta(),
+                               hint="start from a model.pt of the same plugin and sizes")
+        checkpoint.load_weights(self.model, blob, path)
 
     def _save_last(self) -> None:
         import torch
@@ -439,7 +449,7 @@ def _train(cfg: DictConfig, job: Job) -> None:
         raise ValueError(f"{tc.target} {job.choices[tc.target]!r} has nothing to train; pick a "
                          f"trainable {tc.target} (tocd-bench plugins {tc.target})")
     trainable.kind, trainable.plugin = tc.target, job.choices[tc.target]
-    data = Dataset(tc.data)
+    data = open_datasets(tc.data if isinstance(tc.data, str) else list(tc.data))
     val = Dataset(tc.val_data) if tc.val_data else None
     for d in (data, val):
         if d is not None:
@@ -450,8 +460,10 @@ def _train(cfg: DictConfig, job: Job) -> None:
         "command": " ".join(["tocd-bench train", *overrides]),
         "config": OmegaConf.to_container(cfg, resolve=True),
         "seed": tc.seed,
-        "dataset": {"folder": str(tc.data), "content_hash": data.content_hash,
-                    "samples": len(data)},
+        "dataset": {"folder": str(data.folder), "content_hash": data.content_hash,
+                    "samples": len(data), "parts": data.manifest.get("parts")},
+        "init": None if not tc.init else {"path": str(tc.init),
+                                          "digest": checkpoint.digest(Path(tc.init))},
         "val_dataset": None if val is None else {"folder": str(tc.val_data),
                                                  "content_hash": val.content_hash,
                                                  "samples": len(val)},
@@ -462,6 +474,8 @@ def _train(cfg: DictConfig, job: Job) -> None:
     trainer = Trainer(trainable, tc, data, val, out, recipe, progress=job.progress)
     if tc.resume:
         trainer.resume(Path(tc.resume))
+    elif tc.init:
+        trainer.init_weights(Path(tc.init))
     final = trainer.fit()
     job.episodes.append(final)
     job.extra["training"] = {"target": tc.target, "out": str(out), "steps": trainer.step,

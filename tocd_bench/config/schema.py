@@ -110,6 +110,22 @@ class PerturbConfig:
 
 
 @dataclass
+class DaggerConfig:
+    """On-policy collection (DAgger, Ross et al. 2011): a learned agent drives, the labeller labels.
+
+    With a ``driver`` (an agent config, e.g. ``{name: tgcp}``), every episode is cut into
+    control windows of a uniform whole number of slots in ``window``; the labeller drives a
+    window with probability ``beta``, the driver otherwise. The labels are always the
+    labeller's, so the set holds the states the learner gets itself into (stopped short of
+    a stop line, standing at a green light) with what the expert would do there.
+    """
+
+    driver: Any = None  # agent config that drives; null: the labeller drives (plain BC data)
+    beta: float = 0.3  # share of control windows the labeller drives
+    window: list[int] = field(default_factory=lambda: [40, 200])  # [slots] min, max
+
+
+@dataclass
 class CollectConfig:
     """Expert dataset collection (``tocd-bench collect``).
 
@@ -128,6 +144,7 @@ class CollectConfig:
     seed: int = 0  # base of every episode seed
     out: str | None = None  # dataset folder; null: the job's Hydra run dir
     perturb: PerturbConfig = field(default_factory=PerturbConfig)
+    dagger: DaggerConfig = field(default_factory=DaggerConfig)
 
 
 @dataclass
@@ -148,7 +165,8 @@ class TrainConfig:
 
     target: str | None = None  # plugin kind to train; null: the trainable kind named on
     # the command line (`train codec=jscc_ae`), else the agent
-    data: str | None = None  # dataset folder (tocd-bench collect); required
+    data: Any = None  # dataset folder (tocd-bench collect), or a list trained on as one set
+    # (e.g. [data/train,data/dagger]); required
     val_data: str | None = None  # held-out dataset folder (test towns); null: no validation
     epochs: int = 1
     max_steps: int | None = None  # stop after this many optimiser steps; null: epochs
@@ -165,6 +183,7 @@ class TrainConfig:
     threads: int | None = None  # torch intra-op threads; null: torch's default
     seed: int = 0
     resume: str | None = None  # a last.pt to continue from
+    init: str | None = None  # a model.pt / last.pt whose weights start a new run (fine-tuning)
     out: str | None = None  # output folder; null: the job's Hydra run dir
 
 
