@@ -232,6 +232,71 @@ def test_train_errors_are_one_line(sandbox, capsys, data, trained, tmp_path) -> 
         assert message in record["error"] and err.endswith(f"job{i})")
 
 
+def test_train_init_and_resume_errors_are_one_line(sandbox, capsys, data, trained,
+                                                  tmp_path) -> None:
+    ok = [*NET, *FAST, "train.max_steps=1", f"train.data={data.train}", "train.batch_size=8"]
+    other = TgcpNetConfig(**{**asdict(SMALL), "feature_dim": 16})
+    wrong = tmp_path / "other.pt"
+    checkpoint.save(wrong, "agent", "tgcp", {"net": asdict(other), "waypoint_stride": 10,
+                                             "ctrl_stride": 5}, TgcpNet(other).state_dict(), {})
+    small = tmp_path / "small"
+    assert main(["collect", *COLLECT[:2], "world.camera.height=32", "world.camera.width=64",
+                 "progress=false", "collect.episodes=1", f"collect.out={small}",
+                 f"hydra.run.dir={tmp_path / 'job-small'}"]) == 0
+    cases = [
+        ([*ok, f"train.init={trained.model}", f"train.resume={trained.out / training.LAST}"],
+         "train.resume and train.init are exclusive"),
+        ([*ok, f"train.init={wrong}"], "start from a model.pt of the same plugin and sizes"),
+        ([*ok[:-2], f"train.data=[{data.train},{small}]", "train.batch_size=8"],
+         f"dataset {small} does not match {data.train}"),
+    ]
+    for i, (argv, message) in enumerate(cases):
+        err = one_line_error(capsys, ["train", *argv, f"hydra.run.dir=job{i}"])
+        assert message in err, (argv, err)
+
+
+def test_fine_tuning_on_a_union_of_datasets(data, trained, tmp_path) -> None:
+    """train.init starts from the weights (step 0 loss as the trained model's, not a fresh
+    one's); a list train.data trains on every part, recorded with their hashes."""
+    out = tmp_path / "out"
+    assert main(["train", *NET, *FAST, f"train.data=[{data.train},{data.val}]",
+                 f"train.init={trained.model}", "train.batch_size=8", "train.max_steps=2",
+                 "train.lr=1e-9", "train.warmup_steps=0", "train.log_every=1",
+                 f"train.out={out}", f"hydra.run.dir={tmp_path / 'job'}"]) == 0
+    recipe = json.loads((out / training.RECIPE).read_text())
+    parts = recipe["dataset"]["parts"]
+    assert [p["content_hash"] for p in parts] == [Dataset(data.train).content_hash,
+                                                   Dataset(data.val).content_hash]
+    assert recipe["dataset"]["samples"] == len(Dataset(data.train)) + len(Dataset(data.val))
+    assert recipe["init"]["digest"] == checkpoint.digest(trained.model)
+    # at lr 1e-9 the weights stay the trained ones (BatchNorm statistics still move)
+    tuned, start = _state(out / training.MODEL), _state(trained.model)
+    weights = [k for k in start if "running" not in k and "num_batches" not in k]
+    assert all(torch.allclose(tuned[k], start[k], atol=1e-6) for k in weights)
+
+
+def test_dagger_collection_drives_with_the_learner_and_labels_with_the_expert(
+        trained, tmp_path) -> None:
+    def collect(name: str, *extra: str) -> Dataset:
+        assert main(["collect", *COLLECT, "collect.episodes=1", "collect.perturb.episode_prob=0",
+                     f"collect.out={tmp_path / name}", f"hydra.run.dir={tmp_path / name}-job",
+                     *extra]) == 0
+        return Dataset(tmp_path / name)
+
+    driver = f"collect.dagger.driver={{name:tgcp,checkpoint:'{trained.model}'}}"
+    plain = collect("plain")
+    learner = collect("learner", driver, "collect.dagger.beta=0")
+    expert = collect("expert", driver, "collect.dagger.beta=1")
+    # the labeller driving every window is the plain collection, shard for shard
+    assert expert.content_hash == plain.content_hash
+    shard = learner.load_shard(0)
+    assert shard["perturbed"].all()  # the learner's command at every slot
+    assert not np.allclose(shard["action"], shard["executed"])  # labels are the expert's
+    manifest = json.loads((tmp_path / "learner" / "manifest.json").read_text())
+    assert manifest["recipe"]["versions"]["plugins"]["driver"]["version"] == \
+        f"1+{checkpoint.digest(trained.model)}"
+
+
 # ------------------------------------------------------------------ run: checkpoint errors
 
 
