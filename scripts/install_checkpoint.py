@@ -4,7 +4,8 @@
 
 copies RUN_DIR/model.pt to DEST.pt and writes DEST.json: the training recipe plus the
 content hash, counts, command and config of the collected datasets it used (data/train,
-data/val, and the parts of a union such as data/train + data/dagger) and the script that
+data/val, and each part of a union such as data/train + data/dagger_a), the recipe of the
+model it was fine-tuned from (``train.init``, nested the same way), and the script that
 reproduces it all.
 """
 
@@ -14,11 +15,13 @@ import json
 import shutil
 import sys
 from pathlib import Path
+from typing import Any
+
+from tocd_bench import checkpoint
 
 
-def main(run: str, dest: str, script: str) -> None:
-    run_dir, target = Path(run), Path(dest)
-    recipe = json.loads((run_dir / "recipe.json").read_text())
+def with_datasets(recipe: dict[str, Any]) -> dict[str, Any]:
+    """``recipe`` with ``collect``: each dataset's manifest summary, by role."""
     parts = recipe["dataset"].get("parts")
     folders = ({f"train{i}": p["folder"] for i, p in enumerate(parts)} if parts
                else {"train": recipe["dataset"]["folder"]})
@@ -29,6 +32,17 @@ def main(run: str, dest: str, script: str) -> None:
         m = json.loads((Path(folder) / "manifest.json").read_text())
         recipe["collect"][name] = {"content_hash": m["content_hash"], "counts": m["counts"],
                                    "recipe": m["recipe"], "collect": m["config"]["collect"]}
+    init = recipe.get("init")
+    if init:
+        kind = recipe["train_config"]["target"]
+        blob = checkpoint.load(init["path"], kind, recipe["config"][kind]["name"])
+        init["recipe"] = with_datasets(dict(blob["recipe"]))
+    return recipe
+
+
+def main(run: str, dest: str, script: str) -> None:
+    run_dir, target = Path(run), Path(dest)
+    recipe = with_datasets(json.loads((run_dir / "recipe.json").read_text()))
     recipe["script"] = script
     target.parent.mkdir(parents=True, exist_ok=True)
     shutil.copyfile(run_dir / "model.pt", target)

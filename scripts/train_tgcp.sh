@@ -1,35 +1,54 @@
 #!/usr/bin/env bash
 # Recipe of the shipped TGCP checkpoint (plugins/agents/checkpoints/tgcp.pt):
 #   1. collect the expert dataset (data/train, data/val);
-#   2. behaviour cloning from scratch: runs/tgcp_bc (~28 min on 2 cores);
-#   3. one DAgger round: that model drives the training towns while the expert labels every
-#      slot (data/dagger_a at the default controller, data/dagger_b braking later), two
-#      collections side by side (~20 min);
-#   4. fine-tune the BC model on the expert and on-policy sets together: runs/tgcp;
-#   5. install the weights and their recipe.
-# Same commit + seeds give the same expert datasets (content hashes in the recipe); training
-# is seeded (float rounding in multi-threaded kernels can still differ across machines, and
-# with it the on-policy sets).
+#   2. behaviour cloning from scratch: runs/tgcp_bc (8754 steps, ~28 min on 2 cores);
+#   3. DAgger round 1: the BC model drives the training towns while the expert labels every
+#      slot, two on-policy sets collected side by side (~6 min), then the BC model is
+#      fine-tuned on the expert and on-policy sets together: runs/tgcp_dagger1 (4500 steps,
+#      ~13 min);
+#   4. DAgger round 2: the same with the round-1 model driving: runs/tgcp (1000 steps, ~3 min);
+#   5. install the weights and their recipe (each stage's datasets, by content hash).
+# The drivers of each round differ in one controller setting, for a wider spread of states.
+# Same commit + seeds give the same expert datasets; training is seeded (float rounding in
+# multi-threaded kernels can still differ across machines, and with it the on-policy sets).
 #   bash scripts/train_tgcp.sh
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/collect_expert_data.sh
 tb=.venv/bin/tocd-bench
-[ -f runs/tgcp_bc/model.pt ] ||
-  $tb train agent=tgcp train.data=data/train train.val_data=data/val \
-    train.epochs=2 train.val_every=1000 train.val_batches=60 train.log_every=50 \
-    train.out=runs/tgcp_bc
-dagger() {  # name seed extra-driver-settings
+common=(train.val_data=data/val train.val_batches=60 train.log_every=50)
+
+dagger() {  # name seed driver-settings
   [ -f "data/$1/manifest.json" ] ||
     $tb collect collect.episodes=50 collect.max_slots=1000 collect.seed="$2" \
-      collect.out="data/$1" "collect.dagger.driver={name:tgcp,checkpoint:runs/tgcp_bc/model.pt$3}" \
-      progress=false
+      collect.out="data/$1" "collect.dagger.driver={name:tgcp,$3}" progress=false
 }
-dagger dagger_a 2 "" & a=$!
-dagger dagger_b 3 ",brake_speed:0.2" & b=$!
-wait $a
-wait $b
-FINETUNE
+round() {  # name-a seed-a settings-a name-b seed-b settings-b: two collections side by side
+  dagger "$1" "$2" "$3" & local a=$!
+  dagger "$4" "$5" "$6" & local b=$!
+  wait $a
+  wait $b
+}
+
+[ -f runs/tgcp_bc/model.pt ] ||
+  $tb train agent=tgcp train.data=data/train "${common[@]}" train.epochs=2 \
+    train.val_every=1000 train.out=runs/tgcp_bc
+
+round dagger_a 2 "checkpoint:runs/tgcp_bc/model.pt" \
+      dagger_b 3 "checkpoint:runs/tgcp_bc/model.pt,brake_speed:0.2"
+[ -f runs/tgcp_dagger1/model.pt ] ||
+  $tb train agent=tgcp 'train.data=[data/train,data/dagger_a,data/dagger_b]' "${common[@]}" \
+    train.init=runs/tgcp_bc/model.pt train.max_steps=4500 train.lr=2e-4 \
+    train.warmup_steps=100 train.val_every=500 train.out=runs/tgcp_dagger1
+
+round dagger2_a 4 "checkpoint:runs/tgcp_dagger1/model.pt,lambda_c:0.6" \
+      dagger2_b 5 "checkpoint:runs/tgcp_dagger1/model.pt,lambda_c:0.5"
+[ -f runs/tgcp/model.pt ] ||
+  $tb train agent=tgcp \
+    'train.data=[data/train,data/dagger_a,data/dagger_b,data/dagger2_a,data/dagger2_b]' \
+    "${common[@]}" train.init=runs/tgcp_dagger1/model.pt train.max_steps=1000 \
+    train.lr=1e-4 train.warmup_steps=50 train.val_every=500 train.out=runs/tgcp
+
 .venv/bin/python scripts/install_checkpoint.py runs/tgcp plugins/agents/checkpoints/tgcp.pt \
   scripts/train_tgcp.sh
 cp runs/tgcp/curves.png docs/learning/tgcp_curves.png

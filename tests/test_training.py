@@ -478,15 +478,19 @@ def test_shipped_checkpoint_loads_with_its_recipe() -> None:
     assert beside.is_file(), f"no recipe beside {SHIPPED}"
     shipped_recipe = json.loads(beside.read_text())
     assert shipped_recipe["script"] == "scripts/train_tgcp.sh"
-    assert set(shipped_recipe["collect"]) == {"train", "val"}
-    assert shipped_recipe["collect"]["train"]["content_hash"] == \
-        shipped_recipe["dataset"]["content_hash"]
     blob = checkpoint.load(SHIPPED, "agent", "tgcp")
-    for recipe in (shipped_recipe, blob["recipe"]):
-        assert len(recipe["dataset"]["content_hash"]) == 64
-        assert recipe["git_commit"] and "seed" in recipe
-        assert recipe["command"].startswith("tocd-bench train")
     assert shipped_recipe["dataset"] == blob["recipe"]["dataset"]
+    # the chain: each stage's datasets by hash, and the stage it was fine-tuned from
+    stage = shipped_recipe
+    while stage is not None:
+        assert len(stage["dataset"]["content_hash"]) == 64
+        assert stage["git_commit"] and "seed" in stage
+        assert stage["command"].startswith("tocd-bench train")
+        parts = stage["dataset"].get("parts") or [stage["dataset"]]
+        train = [v["content_hash"] for k, v in stage["collect"].items() if k != "val"]
+        assert train == [p["content_hash"] for p in parts]
+        assert stage["collect"]["val"]["content_hash"] == stage["val_dataset"]["content_hash"]
+        stage = (stage.get("init") or {}).get("recipe")
 
 
 def test_standstill_thinning_keeps_every_moving_slot_and_a_share_of_standing_ones() -> None:
