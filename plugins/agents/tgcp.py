@@ -50,7 +50,9 @@ class TgcpConfig(PluginConfig):
     """TGCP agent: checkpoint, branch fusion, controller; ``net`` and ``loss`` for training."""
 
     checkpoint: str | None = None  # null: the shipped checkpoints/tgcp.pt
-    lambda_c: float = 0.7  # [0.5, 1] weight of the trusted branch
+    # [0.5, 1] weight of the trusted branch. The paper's DTCP uses 0.7; for this checkpoint
+    # 0.5 drove best on held-out training-town routes (docs/learning), so it is the default
+    lambda_c: float = 0.5
     turning_steer: float = 0.1  # |trajectory steer| above this counts as turning
     action_estimate: str = "mean"  # point estimate of the Beta head: mean | mode
     # trajectory controller
