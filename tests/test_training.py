@@ -297,6 +297,24 @@ def test_dagger_collection_drives_with_the_learner_and_labels_with_the_expert(
         f"1+{checkpoint.digest(trained.model)}"
 
 
+def test_dagger_collection_errors_are_one_line(sandbox, capsys, tmp_path) -> None:
+    base = ["collect", *COLLECT, "collect.episodes=1"]
+    cases = [
+        (["collect.dagger.beta=1.5", "collect.dagger.driver=tgcp"],
+         "collect.dagger.beta must be in [0, 1]"),
+        (["collect.dagger.window=[50,10]", "collect.dagger.driver=tgcp"],
+         "collect.dagger.window must be [min, max]"),
+        (["collect.dagger.driver={name:nope}"], "nope"),
+        (["collect.dagger.driver={checkpoint:x.pt}"], "collect.dagger.driver must name an agent"),
+        ([f"collect.dagger.driver={{name:tgcp,checkpoint:'{tmp_path / 'none.pt'}'}}"],
+         "none.pt not found"),
+    ]
+    for i, (extra, message) in enumerate(cases):
+        err = one_line_error(capsys, [*base, *extra, f"collect.out={tmp_path / str(i)}",
+                                      f"hydra.run.dir=job{i}"])
+        assert message in err, (extra, err)
+
+
 # ------------------------------------------------------------------ run: checkpoint errors
 
 
