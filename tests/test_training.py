@@ -304,7 +304,7 @@ def test_dagger_collection_errors_are_one_line(sandbox, capsys, tmp_path) -> Non
          "collect.dagger.beta must be in [0, 1]"),
         (["collect.dagger.window=[50,10]", "collect.dagger.driver=tgcp"],
          "collect.dagger.window must be [min, max]"),
-        (["collect.dagger.driver={name:nope}"], "nope"),
+        (["collect.dagger.driver={name:nope}"], "unknown agent 'nope'"),
         (["collect.dagger.driver={checkpoint:x.pt}"], "collect.dagger.driver must name an agent"),
         ([f"collect.dagger.driver={{name:tgcp,checkpoint:'{tmp_path / 'none.pt'}'}}"],
          "none.pt not found"),
