@@ -357,6 +357,14 @@ def test_run_checkpoint_errors_are_one_line(sandbox, capsys, trained, tmp_path) 
         assert record["status"] == "failed" and message in record["error"]
 
 
+def test_fusion_settings_errors_are_one_line(sandbox, capsys, tmp_path) -> None:
+    cases = [("agent.lambda_c=0.3", "agent.lambda_c must be in [0.5, 1], got 0.3"),
+             ("agent.action_estimate=median", "agent.action_estimate must be mean or mode")]
+    for i, (override, message) in enumerate(cases):
+        err = one_line_error(capsys, [*RUN, override, f"hydra.run.dir={tmp_path / f'job{i}'}"])
+        assert message in err, err
+
+
 # ------------------------------------------------------------------ agent
 
 
@@ -415,11 +423,12 @@ def _obs(rng: np.random.Generator, speed: float, command: int, image=True) -> Ed
     return EdgeObservation(now=0, measurements=m, delay=Delay(), image=frame)
 
 
-@pytest.mark.parametrize("lambda_c", [0.7, 1.0])
+@pytest.mark.parametrize("lambda_c", [0.5, 0.7, 1.0])
 def test_act_fuses_the_branches_into_a_valid_action(trained, lambda_c) -> None:
     agent = TgcpAgent(TgcpConfig(checkpoint=str(trained.model), lambda_c=lambda_c))
     rng = np.random.default_rng(0)
-    for i in range(12):
+    braked = 0
+    for i in range(24):
         action = agent.act(_obs(rng, float(rng.uniform(0.0, 8.0)), 1 + i % 4))
         assert isinstance(action, Action)
         assert -1.0 <= action.steer <= 1.0
@@ -434,11 +443,13 @@ def test_act_fuses_the_branches_into_a_valid_action(trained, lambda_c) -> None:
         if blend.throttle > blend.brake:
             assert (action.throttle, action.brake) == (min(blend.throttle, 0.75), 0.0)
         else:
+            braked += 1
             assert (action.throttle, action.brake) == (0.0, blend.brake)
         if lambda_c == 1.0:  # all weight on the trusted branch
             assert action.steer == pytest.approx(trusted.steer)
             assert action.throttle == pytest.approx(min(trusted.throttle, 0.75))
             assert action.brake == pytest.approx(trusted.brake)
+    assert 0 < braked < 24  # both outcomes of the pedal choice were checked
     assert agent.act(_obs(rng, 3.0, 4, image=False)) == Action(brake=1.0)
 
 
@@ -531,3 +542,4 @@ def test_dataset_streams_only_the_selected_slots(data) -> None:
     assert got == [(0, 0), (0, 5), (0, 7), (1, 2)]
     shuffled = [(s["episode"], s["slot"]) for s in ds.samples(shuffle=True, selection=selection)]
     assert sorted(shuffled) == got
+
