@@ -137,7 +137,8 @@ def drive_job(cfg: DictConfig) -> str:
     return run_job(cfg, "drive", {"eval.seed": int(cfg.eval.seed)}, _drive)
 
 
-def _closed_loop(cfg: DictConfig, built: dict[str, Any]) -> ClosedLoop:
+def closed_loop(cfg: DictConfig, built: dict[str, Any]) -> ClosedLoop:
+    """The closed loop of a ``tocd-bench run`` config over its ``built`` plugins."""
     return ClosedLoop(
         world=built["world"], codec=built["codec"], channel=built["channel"],
         agent=built["agent"], names={k: str(cfg[k].name) for k in registry.KINDS},
@@ -158,7 +159,7 @@ def _drive(cfg: DictConfig, job: Job) -> None:
     plan = episodes_of(cfg, built["world"])
     label = f"{choices['agent']} · {choices['codec']} · {choices['channel']}"
     if workers == 1:
-        loop = _closed_loop(cfg, built)
+        loop = closed_loop(cfg, built)
         episodes: Iterator[dict[str, Any]] = (
             loop.run_episode(**ep, base_seed=int(cfg.eval.seed))
             for ep in plan)
@@ -179,7 +180,7 @@ def _worker_init(config: dict[str, Any]) -> None:
     cfg = OmegaConf.create(config)
     registry.discover(list(cfg.plugins.paths))
     built = {kind: registry.create(kind, cfg[kind]) for kind in registry.KINDS}
-    _WORKER.update(loop=_closed_loop(cfg, built), seed=int(cfg.eval.seed))
+    _WORKER.update(loop=closed_loop(cfg, built), seed=int(cfg.eval.seed))
 
 
 def _worker_episode(ep: dict[str, Any]) -> dict[str, Any]:

@@ -1,0 +1,131 @@
+"""Replay the episodes of a driving record that had an infraction, and show what led to each.
+
+Each episode with an infraction of ``--kind`` is driven again with the record's config and
+seed, so the replay is the recorded episode (the script checks that it ends with the same
+infractions). The privileged expert computes its own action on every observation beside the
+agent's. At 30, 10 and 0 slots before each infraction it prints the ego speed [m/s] and
+navigation command, the agent's pedals, the expert's pedals and the reason of its plan and,
+for collisions, where the other actor is relative to the ego (x forward, y right [m]), its
+speed [m/s] and relative heading [deg]. Vehicle collisions are then counted as: slow into a
+stopped lead car, into a lead car at speed, or crossing / from the side.
+
+    .venv/bin/python scripts/trace_infractions.py runs/eval_tgcp_final/record.json \
+        --kind collision_vehicle --episodes 8 [--part 0 --parts 2]
+
+``--part i --parts n`` replays every n-th episode from the i-th, to split the work over
+processes.
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import json
+from typing import Any
+
+import numpy as np
+from hydra import compose, initialize_config_module
+from omegaconf import OmegaConf
+
+from tocd_bench import registry
+from tocd_bench.config import schema
+from tocd_bench.runner import closed_loop
+
+LAGS = (30, 10, 0)  # [slots] before the infraction
+
+
+def _config(record: dict[str, Any]) -> Any:
+    overrides = [o for o in record["overrides"]
+                 if not o.startswith(("hydra.", "hydra/", "eval.workers", "progress"))]
+    registry.discover()  # the plugins' config groups, which the composition needs
+    schema.store()
+    with initialize_config_module("tocd_bench.config", version_base=None):
+        return compose("run", overrides=[*overrides, "progress=false"])
+
+
+def _relative(ego: Any, other: Any) -> tuple[float, float, float, float]:
+    """Other actor in the ego frame: x forward, y right [m], speed [m/s], heading [deg]."""
+    c, s = np.cos(ego.heading), np.sin(ego.heading)
+    d = other.position - ego.position
+    heading = (other.heading - ego.heading + np.pi) % (2 * np.pi) - np.pi
+    return (float(d[0] * c + d[1] * s), float(d[0] * s - d[1] * c),
+            float(np.linalg.norm(other.velocity)), float(np.degrees(heading)))
+
+
+def _category(speed: float, rel: tuple[float, float, float, float]) -> str:
+    x, y, other_speed, heading = rel
+    if x > 0 and abs(y) < 1.5 and abs(heading) < 30:
+        return "slow into a stopped lead car" if speed < 2.5 and other_speed < 0.5 \
+            else "into a lead car at speed"
+    return "crossing or from the side"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("record", help="record.json of a `tocd-bench run`")
+    parser.add_argument("--kind", default="collision_vehicle",
+                        help="infraction kind: collision_vehicle, red_light, ...")
+    parser.add_argument("--episodes", type=int, default=8, help="at most this many")
+    parser.add_argument("--part", type=int, default=0)
+    parser.add_argument("--parts", type=int, default=1)
+    args = parser.parse_args()
+
+    with open(args.record) as f:
+        record = json.load(f)
+    cfg = _config(record)
+    registry.discover(list(cfg.plugins.paths))
+    built = {kind: registry.create(kind, cfg[kind]) for kind in registry.KINDS}
+    expert = registry.create("agent", OmegaConf.create({"name": "expert"}))
+    loop = closed_loop(cfg, built)
+    agent = built["agent"]
+    history: dict[int, tuple[Any, ...]] = {}
+    act, reset = agent.act, agent.reset
+
+    def act_beside_the_expert(obs: Any) -> Any:
+        action = act(obs)
+        history[obs.now] = (obs, action, expert.act(obs), expert.last_plan)
+        return action
+
+    def reset_both(route: Any) -> None:
+        reset(route)
+        expert.reset(route)
+
+    agent.act, agent.reset = act_beside_the_expert, reset_both
+    chosen = [e for e in record["episodes"] if e["infractions"].get(args.kind, 0) > 0]
+    chosen = chosen[args.part::args.parts][:args.episodes]
+    categories: collections.Counter[str] = collections.Counter()
+    for ep in chosen:
+        history.clear()
+        row = loop.run_episode(ep["town"], ep["route"], ep["weather"], ep["repetition"],
+                               int(cfg.eval.seed))
+        same = [(i["kind"], i["slot"]) for i in row["infraction_list"]] == \
+            [(i["kind"], i["slot"]) for i in ep["infraction_list"]]
+        name = f"{ep['town']} route {ep['route']} {ep['weather']} rep {ep['repetition']}"
+        print(name + ("" if same else "  (replay differs from the record)"))
+        for inf in row["infraction_list"]:
+            if inf["kind"] != args.kind:
+                continue
+            for lag in LAGS:
+                slot = inf["slot"] - lag
+                if slot not in history:
+                    continue
+                obs, action, ref, plan = history[slot]
+                m, state = obs.measurements, obs.privileged
+                line = (f"  slot {inf['slot']}-{lag:>2}: v {m.speed:4.1f} cmd {m.command} | "
+                        f"agent throttle {action.throttle:.2f} brake {action.brake:.2f} | "
+                        f"expert throttle {ref.throttle:.2f} brake {ref.brake:.2f} "
+                        f"({plan.reason})")
+                other = [a for a in state.actors if a.id == inf["other_id"]]
+                if args.kind.startswith("collision") and other:
+                    rel = _relative(state.ego, other[0])
+                    line += " | other at ({:.1f}, {:.1f}) m, {:.1f} m/s, {:+.0f} deg".format(*rel)
+                    if lag == 10 and args.kind == "collision_vehicle":
+                        categories[_category(m.speed, rel)] += 1
+                print(line)
+    if categories:
+        print("vehicle collisions, 10 slots before:",
+              ", ".join(f"{k}: {v}" for k, v in categories.most_common()))
+
+
+if __name__ == "__main__":
+    main()
