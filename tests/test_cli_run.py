@@ -153,3 +153,57 @@ def test_parallel_episodes_give_the_single_process_record(tmp_path) -> None:
     assert sorted(a.files) == sorted(b.files)
     assert all(np.array_equal(a[k], b[k]) for k in a.files)
 
+
+
+def _children(pid: int) -> list[int]:
+    """Live (not zombie) processes whose parent is ``pid`` (from /proc)."""
+    out = []
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if fields[0] != "Z" and int(fields[1]) == pid:
+            out.append(int(stat.parent.name))
+    return out
+
+
+def _alive(pid: int) -> bool:
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except OSError:
+        return False
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads /proc")
+def test_episode_workers_leave_with_a_killed_parent(tmp_path) -> None:
+    """A `tocd-bench run` killed outright (no clean-up runs) takes its eval.workers with it
+    instead of leaving them idle as orphans."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    argv = ["run", *BASE, "eval.repetitions=400", "eval.workers=2",
+            f"hydra.run.dir={tmp_path}"]
+    parent = subprocess.Popen([sys.executable, "-c", "import sys; from tocd_bench.cli import "
+                               "main; sys.exit(main(sys.argv[1:]))", *argv],
+                              stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 60
+        workers: list[int] = []
+        while len(workers) < 2 and time.monotonic() < deadline:
+            time.sleep(0.2)
+            workers = [p for p in _children(parent.pid)
+                       if b"spawn_main" in Path(f"/proc/{p}/cmdline").read_bytes()]
+        assert len(workers) == 2, "the run did not start its 2 workers"
+        assert parent.poll() is None, "the run ended before it could be killed"
+        parent.send_signal(signal.SIGKILL)
+        parent.wait()
+        deadline = time.monotonic() + 10
+        while any(map(_alive, workers)) and time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert not any(map(_alive, workers)), "workers outlived their killed parent"
+    finally:
+        if parent.poll() is None:
+            parent.kill()

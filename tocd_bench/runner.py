@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import io
 import os
+import threading
 import time
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
@@ -176,11 +177,21 @@ def _drive(cfg: DictConfig, job: Job) -> None:
 _WORKER: dict[str, Any] = {}
 
 
-def _worker_init(config: dict[str, Any]) -> None:
+def _worker_init(config: dict[str, Any], parent: int) -> None:
+    # a parent killed outright (SIGTERM, SIGKILL) runs no clean-up: leave with it, rather
+    # than idle on as an orphan holding a model in memory
+    threading.Thread(target=_exit_with, args=(parent,), name="parent-watch",
+                     daemon=True).start()
     cfg = OmegaConf.create(config)
     registry.discover(list(cfg.plugins.paths))
     built = {kind: registry.create(kind, cfg[kind]) for kind in registry.KINDS}
     _WORKER.update(loop=closed_loop(cfg, built), seed=int(cfg.eval.seed))
+
+
+def _exit_with(parent: int) -> None:
+    while os.getppid() == parent:
+        time.sleep(1.0)
+    os._exit(1)
 
 
 def _worker_episode(ep: dict[str, Any]) -> dict[str, Any]:
@@ -194,7 +205,7 @@ def _parallel_episodes(cfg: DictConfig, plan: list[dict[str, Any]], workers: int
 
     config = OmegaConf.to_container(cfg, resolve=True)
     with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn"),
-                             initializer=_worker_init, initargs=(config,)) as pool:
+                             initializer=_worker_init, initargs=(config, os.getpid())) as pool:
         futures = [pool.submit(_worker_episode, ep) for ep in plan]
         try:
             for future in futures:
