@@ -207,3 +207,16 @@ def test_episode_workers_leave_with_a_killed_parent(tmp_path) -> None:
     finally:
         if parent.poll() is None:
             parent.kill()
+
+
+def test_record_names_the_commit_the_job_started_on(tmp_path, monkeypatch) -> None:
+    """A commit made while a long job runs is not the code that ran: the record keeps the
+    commit read at the start."""
+    from tocd_bench import results, runner
+
+    commits = iter(["at-start", "later", "later"])
+    monkeypatch.setattr(runner, "git_commit", lambda: next(commits))
+    monkeypatch.setattr(results, "git_commit", lambda *a, **k: "later")
+    assert main(["run", *BASE, "eval.repetitions=1", f"hydra.run.dir={tmp_path}"]) == 0
+    (rec,) = records(tmp_path)
+    assert rec["git_commit"] == "at-start"

@@ -41,7 +41,7 @@ from tocd_bench.config.schema import CollectConfig, DaggerConfig, PerturbConfig
 from tocd_bench.dataset import MANIFEST, DatasetError, DatasetWriter
 from tocd_bench.loop import episode_end, episode_seed
 from tocd_bench.progress import progress_bar
-from tocd_bench.results import collect_versions, git_commit
+from tocd_bench.results import collect_versions
 from tocd_bench.runner import Job, build_plugins, run_job, to_dataclass
 from tocd_bench.score import ScoreConfig, ScoreTracker
 from tocd_bench.transport import plugin_error
@@ -317,7 +317,7 @@ def _collect(cfg: DictConfig, job: Job) -> None:
     recipe = {
         "command": " ".join(["tocd-bench collect", *HydraConfig.get().overrides.task]),
         "seed": int(cc.seed),
-        "git_commit": git_commit(),
+        "git_commit": job.git_commit,
         "versions": {**collect_versions(), "plugins": job.versions.get("plugins", {})},
         "wall_time_s": wall,
         "frames_per_s": slots / max(wall, 1e-9),

@@ -19,7 +19,7 @@ from tocd_bench.base import Delay, World
 from tocd_bench.errors import one_line
 from tocd_bench.link import DigitalLink, LinkConfig
 from tocd_bench.loop import ClosedLoop
-from tocd_bench.results import atomic_write, make_record, write_record
+from tocd_bench.results import atomic_write, git_commit, make_record, write_record
 from tocd_bench.score import ScoreConfig
 
 
@@ -86,6 +86,8 @@ class Job:
     versions: dict[str, Any] = field(default_factory=dict)
     labels: dict[str, str] = field(default_factory=dict)  # plugin labels (backend in use)
     extra: dict[str, Any] = field(default_factory=dict)  # more top-level record keys
+    # the code that ran: read at the start, as a commit made during a long job is not it
+    git_commit: str | None = None
 
 
 def run_job(
@@ -110,6 +112,7 @@ def run_job(
         ),
         choices={k: str(cfg[k].name) for k in registry.KINDS},
         seeds=seeds,
+        git_commit=git_commit(),
     )
     error: str | None = None
     started = time.perf_counter()
@@ -227,7 +230,7 @@ def _write(job: Job, cfg: DictConfig, hydra_cfg: Any, error: str | None, started
         kind=job.kind, status="failed" if error else "ok", error=error,
         config=OmegaConf.to_container(cfg, resolve=True), choices=job.choices,
         overrides=list(hydra_cfg.overrides.task), seeds=job.seeds,
-        episodes=job.episodes, versions=job.versions,
+        episodes=job.episodes, versions=job.versions, git=job.git_commit,
     )
     record["wall_time_s"] = time.perf_counter() - started
     record["labels"] = job.labels

@@ -35,7 +35,7 @@ from omegaconf import DictConfig, OmegaConf
 from tocd_bench import checkpoint
 from tocd_bench.config.schema import TrainConfig
 from tocd_bench.dataset import Dataset, open_datasets
-from tocd_bench.results import atomic_write, collect_versions, git_commit
+from tocd_bench.results import atomic_write, collect_versions
 from tocd_bench.runner import Job, build_plugins, run_job, to_dataclass
 
 if TYPE_CHECKING:
@@ -467,7 +467,7 @@ def _train(cfg: DictConfig, job: Job) -> None:
         "val_dataset": None if val is None else {"folder": str(tc.val_data),
                                                  "content_hash": val.content_hash,
                                                  "samples": len(val)},
-        "git_commit": git_commit(),
+        "git_commit": job.git_commit,
         "versions": collect_versions(),
         "train_config": dataclasses.asdict(tc),
     }
