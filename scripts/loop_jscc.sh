@@ -1,9 +1,9 @@
 #!/usr/bin/env bash
 # Issue protocol of the JSCC closed loop: TGCP driving on JSCC-AE / JSCC-VAE reconstructions
 # over OFDM at 0, 5, 10, 15 and 20 dB, each point the default test protocol (4 test towns x
-# 4 routes x 4 weathers x 3 repetitions = 192 episodes; about 45 min on 2 cores).
-# Each point is its own run in runs/loop_jscc_protocol/CODEC_SNR; a point whose record is complete
-# is skipped, so the script can be stopped and started again (it resumes at the next point).
+# 4 routes x 4 weathers x 3 repetitions = 192 episodes; JSCC-AE at 0 dB took 78 min on
+# 2 cores). Each point is its own run in runs/loop_jscc_protocol/CODEC_SNR; a point whose
+# record is complete is skipped, so the script can be stopped and started again.
 # Endpoints first: 0 and 20 dB for both codecs, then 10, 5, 15.
 #   bash scripts/loop_jscc.sh && tocd-bench table runs/loop_jscc_protocol --by codec,channel.snr_db
 set -euo pipefail

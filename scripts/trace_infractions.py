@@ -79,11 +79,14 @@ def main() -> None:
     loop = closed_loop(cfg, built)
     agent = built["agent"]
     history: dict[int, tuple[Any, ...]] = {}
+    wanted: set[int] = set()  # the slots to print, from the record: frames are not kept else
     act, reset = agent.act, agent.reset
 
     def act_beside_the_expert(obs: Any) -> Any:
         action = act(obs)
-        history[obs.now] = (obs, action, expert.act(obs), expert.last_plan)
+        reference = expert.act(obs)  # every slot: the expert's plan carries state
+        if obs.now in wanted:
+            history[obs.now] = (obs, action, reference, expert.last_plan)
         return action
 
     def reset_both(route: Any) -> None:
@@ -96,6 +99,8 @@ def main() -> None:
     categories: collections.Counter[str] = collections.Counter()
     for ep in chosen:
         history.clear()
+        wanted = {i["slot"] - lag for i in ep["infraction_list"] if i["kind"] == args.kind
+                  for lag in LAGS}
         row = loop.run_episode(ep["town"], ep["route"], ep["weather"], ep["repetition"],
                                int(cfg.eval.seed))
         same = [(i["kind"], i["slot"]) for i in row["infraction_list"]] == \

@@ -154,7 +154,6 @@ def test_parallel_episodes_give_the_single_process_record(tmp_path) -> None:
     assert all(np.array_equal(a[k], b[k]) for k in a.files)
 
 
-
 def _children(pid: int) -> list[int]:
     """Live (not zombie) processes whose parent is ``pid`` (from /proc)."""
     out = []

@@ -542,4 +542,3 @@ def test_dataset_streams_only_the_selected_slots(data) -> None:
     assert got == [(0, 0), (0, 5), (0, 7), (1, 2)]
     shuffled = [(s["episode"], s["slot"]) for s in ds.samples(shuffle=True, selection=selection)]
     assert sorted(shuffled) == got
-
