@@ -71,11 +71,11 @@ class ExpertConfig(PluginConfig):
     stop_speed: float = 0.8  # [m/s] targets below this mean "stand still"
     start_speed: float = 1.5  # [m/s] a standing ego drives off only for targets above this
     # constraints
-    stop_line_margin: float = 2.5  # [m] front bumper to the stop line when stopped
+    stop_line_margin: float = 1.0  # [m] front bumper to the stop line when stopped
     time_gap: float = 1.2  # [s] time gap to a lead vehicle
-    min_gap: float = 5.0  # [m] bumper-to-bumper gap at standstill (vehicles, parked cars)
+    min_gap: float = 3.0  # [m] bumper-to-bumper gap at standstill (vehicles, parked cars)
     gap_gain: float = 0.5  # [1/s] speed reduction per metre of gap deficit
-    pedestrian_margin: float = 4.0  # [m] front bumper to a pedestrian's path when stopped
+    pedestrian_margin: float = 3.0  # [m] front bumper to a pedestrian's path when stopped
     lateral_margin: float = 0.4  # [m] clearance added to the half widths for "in path"
     prediction_time: float = 6.0  # [s] how far ahead pedestrians' motion is extrapolated
     vehicle_prediction_time: float = 2.0  # [s] the same for vehicles (lanes curve)
