@@ -143,29 +143,6 @@ def test_runs_yellow_it_cannot_stop_for_but_stops_for_early_yellow():
         assert crossed != expect_stop
 
 
-
-def test_stops_for_yellow_when_a_turn_after_the_line_would_bring_it_there_on_red():
-    # centre 12 m before the line at 8 m/s: 4.4 m/s^2 to stop (more than yellow_decel);
-    # to the line 1.5 s straight on, 1.75 s with a 5 m radius turn from the line;
-    # yellow_margin 0.5 s then leaves 2.0 and 2.25 s against a 2.15 s yellow
-    line, radius = 30.0, 5.0
-    theta = np.linspace(0.0, 0.5 * math.pi, 12)[1:]
-    arc = np.stack([line + radius * np.sin(theta), radius * (1.0 - np.cos(theta))], axis=1)
-    out = np.stack([np.full(40, line + radius), radius + 1.0 + np.arange(40.0)], axis=1)
-    into = np.stack([np.arange(0.0, line + 1.0), np.zeros(int(line) + 1)], axis=1)
-    pts = np.concatenate([into, arc, out])
-    turning = Route(points=pts, commands=np.full(len(pts), 1, dtype=np.int8))
-    for route, expect_stop in [(straight_route(), False), (turning, True)]:
-        car = Car(line - 12.0, 0.0, 0.0, 8.0)
-        lights = {1: LightState(1, np.array([[line, -1.75], [line, 1.75]]), "yellow", 2.15)}
-        agent = expert()
-        agent.reset(route)
-        for t in range(100):
-            car.step(agent.act(observe(privileged(route, car, t, lights=lights,
-                                                  route_lights=[(line, 1)]))))
-        assert (car.pos[0] < line) == expect_stop  # the centre, as a red-light check reads it
-
-
 def test_keeps_distance_to_slower_lead_vehicle():
     route = straight_route(400.0)
     car = Car(0.0, 0.0, 0.0, 8.0)

@@ -65,7 +65,6 @@ class ExpertConfig(PluginConfig):
     comfort_decel: float = 2.5  # [m/s^2] deceleration of every stop ramp
     plan_accel: float = 1.5  # [m/s^2] acceleration assumed by the planned waypoints
     yellow_decel: float = 3.5  # [m/s^2] stop for yellow only if this suffices
-    yellow_margin: float = 0.5  # [s] to spare when going on yellow: centre across before red
     horizon: float = 50.0  # [m] route preview length
     speed_preview: float = 0.3  # [s] target speed read this far ahead, to cover control lag
     stop_speed: float = 0.8  # [m/s] targets below this mean "stand still"
@@ -301,7 +300,7 @@ class ExpertAgent(Agent):
         v2cap, why = r.caps(cruise2)
         v2cap, why = v2cap[i0:i1], why[i0:i1]  # views: `_profile` copies before writing
         cons: list[tuple[float, float, str]] = []  # (s_c [m], v_c [m/s], reason)
-        self._light_constraints(p, s_ego, speed, half_len, ws, wsl, v2cap, why, cons)
+        self._light_constraints(p, s_ego, speed, half_len, cons)
         if p.actors:
             crossings: list[_Crossing] = []
             self._actor_constraints(p, s_ego, speed, half_len, half_wid, i0, i1, cons,
@@ -351,13 +350,8 @@ class ExpertAgent(Agent):
     # ------------------------------------------------------------------ constraints
 
     def _light_constraints(self, p, s_ego: float, speed: float, half_len: float,
-                           ws: np.ndarray, wsl: list[float], v2cap: np.ndarray, why: np.ndarray,
                            cons: list[tuple[float, float, str]]) -> None:
-        """Stop points before red lights, and before yellow ones it can stop for comfortably.
-
-        A yellow it cannot stop for comfortably is still stopped for unless the ego's centre
-        (what a red-light infraction checks) crosses the line ``yellow_margin`` before red,
-        timed on the speed profile of the caps: a turn after the line slows it on the way."""
+        """Stop points before red lights, and before yellow ones it can stop for comfortably."""
         cfg = self.cfg
         front = s_ego + half_len
         for s_line, lid in p.route_lights:
@@ -372,9 +366,7 @@ class ExpertAgent(Agent):
                 if stop is None:
                     dist = s_line - cfg.stop_line_margin - front
                     need = speed * speed / (2.0 * dist) if dist > 0 else math.inf
-                    v2prof = self._profile(ws, wsl, v2cap, why, [])[0]
-                    t_line = self._travel_time(s_ego, speed, ws, v2prof, s_line)
-                    reach = t_line + cfg.yellow_margin < float(light.time_to_change)
+                    reach = (s_line - front) < speed * float(light.time_to_change)
                     stop = need <= cfg.yellow_decel or not reach
                     self._yellow[lid] = stop
             else:
