@@ -79,7 +79,7 @@ def main() -> None:
     loop = closed_loop(cfg, built)
     agent = built["agent"]
     history: dict[int, tuple[Any, ...]] = {}
-    wanted: set[int] = set()  # the slots to print, from the record: frames are not kept else
+    wanted: set[int] = set()  # slots to print; only theirs are kept, frames are large
     act, reset = agent.act, agent.reset
 
     def act_beside_the_expert(obs: Any) -> Any:
