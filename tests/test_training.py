@@ -529,46 +529,10 @@ def test_standstill_thinning_keeps_every_moving_slot_and_a_share_of_standing_one
     waypoints = np.zeros((n, 40, 2), np.float32)
     waypoints[n // 4:, :, 0] = 3.0  # the second quarter stands but is told to go
     keep = TgcpTraining(TgcpConfig(standstill_keep=0.2)).select(
-        _select_fields(speed, waypoints), rng)
+        {"speed": speed, "waypoints": waypoints}, rng)
     staying = np.arange(n) < n // 4
-    assert (keep[~staying] == 1).all()
+    assert keep[~staying].all()
     assert 0.15 < keep[staying].mean() < 0.25
-
-
-def _select_fields(speed: np.ndarray, waypoints: np.ndarray) -> dict[str, np.ndarray]:
-    """An expert's own episode: every label executed as given, throttle 0.5."""
-    action = np.zeros((len(speed), 3), np.float32)
-    action[:, 1] = 0.5
-    return {"speed": speed, "waypoints": waypoints, "action": action,
-            "executed": action.copy(), "perturbed": np.zeros(len(speed), bool)}
-
-
-def test_missed_brakes_are_repeated_only_where_the_driver_pressed_the_throttle() -> None:
-    n = 6
-    speed = np.full(n, 3.0, np.float32)
-    speed[5] = 0.0
-    fields = _select_fields(speed, np.full((n, 40, 2), 3.0, np.float32))
-    fields["action"][1:] = [0.0, 0.0, 1.0]  # the expert brakes from slot 1 on
-    fields["executed"][3] = [0.0, 0.0, 1.0]  # slot 3: the driver braked too
-    fields["perturbed"][[1, 3, 5]] = True  # slot 2 is the expert's own brake
-    fields["executed"][5] = [0.0, 0.4, 0.0]
-    counts = TgcpTraining(TgcpConfig(missed_brake_repeat=3)).select(
-        fields, np.random.default_rng(0))
-    # slot 5 stands: not a creep, and thinned as standing is (plan says go: kept once)
-    assert counts.tolist() == [1, 3, 1, 1, 1, 1]
-
-
-def test_trainer_trains_on_each_slot_as_many_times_as_select_counts(data, tmp_path) -> None:
-    class Twice(TgcpTraining):
-        def select(self, fields, rng):
-            return np.full(len(fields["speed"]), 2)
-
-    ds = Dataset(data.train)
-    trainer = training.Trainer(Twice(TgcpConfig()), TrainConfig(batch_size=8), ds, None,
-                               tmp_path, {}, progress=False)
-    assert trainer.samples == 2 * len(ds)
-    slots = [(s["episode"], s["slot"]) for s in ds.samples(selection=trainer.selection)]
-    assert set(np.unique(slots, axis=0, return_counts=True)[1]) == {2}
 
 
 def test_dataset_streams_only_the_selected_slots(data) -> None:

@@ -77,9 +77,8 @@ class Trainable(abc.ABC):
     select_fields: tuple[str, ...] = ()
 
     def select(self, fields: dict[str, np.ndarray], rng: np.random.Generator) -> np.ndarray:
-        """Which slots of one training episode to train on, from its :attr:`select_fields`
-        arrays, drawing from ``rng``: ``[n]`` bool (e.g. thinning out standstill), or ``[n]``
-        int, how many times each slot is used per epoch (0 drops it, 2 oversamples it)."""
+        """Which slots of one training episode to train on: ``[n]`` bool from its
+        :attr:`select_fields` arrays (e.g. thinning out standstill), drawing from ``rng``."""
         raise NotImplementedError
 
     @abc.abstractmethod
@@ -193,10 +192,7 @@ class Trainer:
         for i in range(len(self.data.shards)):
             fields = self.data.read_fields(i, self.t.select_fields)
             mask = self.t.select(fields, np.random.default_rng([self.tc.seed, i]))
-            counts = np.asarray(mask).astype(np.int64)
-            if counts.min(initial=0) < 0:
-                raise ValueError(f"{type(self.t).__name__}.select gave a negative count")
-            out.append(np.repeat(np.arange(len(counts)), counts))
+            out.append(np.flatnonzero(mask))
         return out
 
     # ---------------------------------------------------------------- checkpoints

@@ -68,9 +68,6 @@ class TgcpConfig(PluginConfig):
     threads: int | None = 1  # torch intra-op threads at run time; null: torch's default
     # training: network sizes, label sampling, loss weights (run time uses the checkpoint's)
     standstill_keep: float = 0.05  # share of "standing and staying" slots trained on
-    # times per epoch a slot is trained on where the expert brakes but the driver (DAgger,
-    # collect.dagger) pressed the throttle: the creeps and red-light runs it must unlearn
-    missed_brake_repeat: int = 1
     waypoint_stride: int = 10  # [slots] between waypoints (TCP: 0.5 s)
     ctrl_stride: int = 5  # [slots] between future control steps
     net: TgcpNetConfig = field(default_factory=TgcpNetConfig)
@@ -237,7 +234,7 @@ class TgcpTraining(Trainable):
     the episode's end; speed = the measured speed.
     """
 
-    select_fields = ("speed", "waypoints", "action", "executed", "perturbed")
+    select_fields = ("speed", "waypoints")
 
     def __init__(self, cfg: TgcpConfig) -> None:
         self.cfg = cfg
@@ -245,23 +242,14 @@ class TgcpTraining(Trainable):
         if not 0.0 < cfg.standstill_keep <= 1.0:
             raise ValueError(f"agent.standstill_keep must be in (0, 1], got "
                              f"{cfg.standstill_keep}")
-        if cfg.missed_brake_repeat < 1:
-            raise ValueError(f"agent.missed_brake_repeat must be >= 1, got "
-                             f"{cfg.missed_brake_repeat}")
 
     def select(self, fields: dict[str, np.ndarray], rng: np.random.Generator) -> np.ndarray:
-        """Times per epoch each slot is used: a ``standstill_keep`` share of the slots where
-        the car stands (< 0.2 m/s) and the expert plans to stay (< 0.3 m in 2 s), ~39 % of
-        the expert's slots (red lights, queues), which otherwise teach "standing means
-        staying"; ``missed_brake_repeat`` times each moving slot where the expert brakes
-        (> 0.5) and the car was driven on throttle (> 0.05); once every other slot."""
-        speed, label, executed = fields["speed"], fields["action"], fields["executed"]
+        """Keep every slot but a ``standstill_keep`` share of those where the car stands
+        (< 0.2 m/s) and the expert plans to stay (< 0.3 m in 2 s): ~39 % of the expert's
+        slots (red lights, queues), which otherwise teach "standing means staying"."""
         plan_end = fields["waypoints"][:, -1]
-        staying = (speed < 0.2) & (np.hypot(plan_end[:, 0], plan_end[:, 1]) < 0.3)
-        keep = ~staying | (rng.random(len(staying)) < self.cfg.standstill_keep)
-        missed = (fields["perturbed"] & (speed >= 0.2) & (label[:, 2] > 0.5)
-                  & (executed[:, 1] > 0.05))
-        return np.where(missed, self.cfg.missed_brake_repeat, keep.astype(np.int64))
+        staying = (fields["speed"] < 0.2) & (np.hypot(plan_end[:, 0], plan_end[:, 1]) < 0.3)
+        return ~staying | (rng.random(len(staying)) < self.cfg.standstill_keep)
 
     def model(self) -> Any:
         from tocd_bench_plugins.agents._tgcp_model import TgcpNet
