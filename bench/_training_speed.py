@@ -30,7 +30,8 @@ def training_speed(label: str, trainable: Trainable, data: Dataset, steps: int,
         opt.step()
 
     t0 = time.perf_counter()
-    batches = list(itertools.islice(data.batches(batch_size, shuffle=True, mix=8), steps))
+    source = data.batches(batch_size, shuffle=True, mix=8, history=trainable.history)
+    batches = list(itertools.islice(source, steps))
     read = len(batches) * batch_size / (time.perf_counter() - t0)
     step(batches[0])  # warm-up
     t0 = time.perf_counter()
@@ -38,7 +39,8 @@ def training_speed(label: str, trainable: Trainable, data: Dataset, steps: int,
         step(batches[0])
     compute = steps * batch_size / (time.perf_counter() - t0)
     t0 = time.perf_counter()
-    source = prefetch(data.batches(batch_size, shuffle=True, seed=1, mix=8, drop_last=True))
+    source = prefetch(data.batches(batch_size, shuffle=True, seed=1, mix=8, drop_last=True,
+                                   history=trainable.history))
     for batch in itertools.islice(source, steps):
         step(batch)
     pipeline = steps * batch_size / (time.perf_counter() - t0)

@@ -51,7 +51,9 @@ def inference(data: Dataset, checkpoint: str | None, threads: int, slots: int) -
     eager.eval()
 
     def tensors(batch: list[dict]) -> tuple[torch.Tensor, ...]:
-        return (torch.from_numpy(np.stack([s["image"] for s in batch])).permute(0, 3, 1, 2),
+        frames = eager.cfg.frames  # a stacked-frame network gets the frame repeated
+        images = np.stack([np.concatenate([s["image"]] * frames, axis=-1) for s in batch])
+        return (torch.from_numpy(images).permute(0, 3, 1, 2),
                 torch.tensor([float(s["speed"]) for s in batch]),
                 torch.tensor([int(s["command"]) for s in batch]),
                 torch.from_numpy(np.stack([s["target_point"] for s in batch])))

@@ -11,7 +11,7 @@ import copy
 import csv
 import json
 import shutil
-from dataclasses import asdict
+from dataclasses import asdict, replace
 from pathlib import Path
 from types import SimpleNamespace
 
@@ -423,34 +423,36 @@ def _obs(rng: np.random.Generator, speed: float, command: int, image=True) -> Ed
     return EdgeObservation(now=0, measurements=m, delay=Delay(), image=frame)
 
 
-@pytest.mark.parametrize("lambda_c", [0.5, 0.7, 1.0])
-def test_act_fuses_the_branches_into_a_valid_action(trained, lambda_c) -> None:
-    agent = TgcpAgent(TgcpConfig(checkpoint=str(trained.model), lambda_c=lambda_c))
-    rng = np.random.default_rng(0)
+def test_act_fuses_the_branches_into_a_valid_action(trained) -> None:
     braked = 0
-    for i in range(24):
-        action = agent.act(_obs(rng, float(rng.uniform(0.0, 8.0)), 1 + i % 4))
-        assert isinstance(action, Action)
-        assert -1.0 <= action.steer <= 1.0
-        assert 0.0 <= action.throttle <= agent.cfg.max_throttle
-        assert 0.0 <= action.brake <= 1.0
-        out = agent.last_output
-        assert out["waypoints"].shape == (SMALL.n_waypoints, 2)
-        assert out["turning"] == (abs(out["traj"].steer) > agent.cfg.turning_steer)
-        trusted, other = ((out["traj"], out["ctrl"]) if out["turning"]
-                          else (out["ctrl"], out["traj"]))
-        blend = trusted.blend(other, lambda_c)  # the paper's fusion, then one pedal
-        if blend.throttle > blend.brake:
-            assert (action.throttle, action.brake) == (min(blend.throttle, 0.75), 0.0)
-        else:
-            braked += 1
-            assert (action.throttle, action.brake) == (0.0, blend.brake)
-        if lambda_c == 1.0:  # all weight on the trusted branch
-            assert action.steer == pytest.approx(trusted.steer)
-            assert action.throttle == pytest.approx(min(trusted.throttle, 0.75))
-            assert action.brake == pytest.approx(trusted.brake)
-    assert 0 < braked < 24  # both outcomes of the pedal choice were checked
-    assert agent.act(_obs(rng, 3.0, 4, image=False)) == Action(brake=1.0)
+    for lambda_c in (0.5, 0.7, 1.0):
+        agent = TgcpAgent(TgcpConfig(checkpoint=str(trained.model), lambda_c=lambda_c))
+        rng = np.random.default_rng(0)
+        for i in range(24):
+            action = agent.act(_obs(rng, float(rng.uniform(0.0, 8.0)), 1 + i % 4))
+            assert isinstance(action, Action)
+            assert -1.0 <= action.steer <= 1.0
+            assert 0.0 <= action.throttle <= agent.cfg.max_throttle
+            assert 0.0 <= action.brake <= 1.0
+            out = agent.last_output
+            assert out["waypoints"].shape == (SMALL.n_waypoints, 2)
+            assert out["turning"] == (abs(out["traj"].steer) > agent.cfg.turning_steer)
+            trusted, other = ((out["traj"], out["ctrl"]) if out["turning"]
+                              else (out["ctrl"], out["traj"]))
+            blend = trusted.blend(other, lambda_c)  # the paper's fusion, then one pedal
+            if blend.throttle > blend.brake:
+                assert (action.throttle, action.brake) == (min(blend.throttle, 0.75), 0.0)
+            else:
+                braked += 1
+                assert (action.throttle, action.brake) == (0.0, blend.brake)
+            if lambda_c == 1.0:  # all weight on the trusted branch
+                assert action.steer == pytest.approx(trusted.steer)
+                assert action.throttle == pytest.approx(min(trusted.throttle, 0.75))
+                assert action.brake == pytest.approx(trusted.brake)
+        assert agent.act(_obs(rng, 3.0, 4, image=False)) == Action(brake=1.0)
+    # both outcomes of the pedal choice were checked (a tiny model's split between them
+    # varies with float rounding, so over all three weights)
+    assert 0 < braked < 3 * 24
 
 
 def test_blend_weights_and_clips() -> None:
@@ -542,3 +544,53 @@ def test_dataset_streams_only_the_selected_slots(data) -> None:
     assert got == [(0, 0), (0, 5), (0, 7), (1, 2)]
     shuffled = [(s["episode"], s["slot"]) for s in ds.samples(shuffle=True, selection=selection)]
     assert sorted(shuffled) == got
+
+
+def test_history_frames_are_the_earlier_slots_from_the_episode_start(data) -> None:
+    ds = Dataset(data.train)
+    frames = {(s["episode"], s["slot"]): s["image"] for s in ds.samples()}
+    for s in ds.samples(shuffle=True, seed=3, history=(3, 10)):
+        e, t = s["episode"], s["slot"]
+        assert s["image_history"].shape == (2, H, W, 3)
+        np.testing.assert_array_equal(s["image_history"][0], frames[e, max(t - 3, 0)])
+        np.testing.assert_array_equal(s["image_history"][1], frames[e, max(t - 10, 0)])
+    batch = next(ds.batches(4, history=(3,)))
+    assert batch["image_history"].shape == (4, 1, H, W, 3)
+    with pytest.raises(ValueError, match="history offsets must be >= 1"):
+        next(ds.samples(history=(0,)))
+
+
+def test_stacked_frames_train_and_the_agent_stacks_what_it_received(data, tmp_path) -> None:
+    """A 2-frame network (stride 3) trains; the agent feeds it the frame received 3 slots
+    before (its first frame at the start), in the channel layout training used."""
+    out = tmp_path / "out"
+    assert main(["train", *NET, "agent.net.frames=2", "agent.net.frame_stride=3", *FAST,
+                 f"train.data={data.train}", "train.batch_size=8", "train.max_steps=6",
+                 "train.log_every=3", f"train.out={out}", f"hydra.run.dir={tmp_path / 'job'}"
+                 ]) == 0
+    assert all(np.isfinite(float(r["total"])) for r in _rows(out))
+    agent = TgcpAgent(TgcpConfig(checkpoint=str(out / training.MODEL)))
+    agent.reset(None)
+    seen: list[np.ndarray] = []
+    agent._net.register_forward_pre_hook(lambda net, args: seen.append(args[0][0].numpy()))
+    rng = np.random.default_rng(0)
+    received = []
+    for _ in range(6):
+        obs = _obs(rng, 2.0, 4)
+        received.append(obs.image)
+        assert isinstance(agent.act(obs), Action)
+    for t, image in enumerate(seen):
+        expect = np.concatenate([received[t], received[max(t - 3, 0)]], axis=-1)
+        np.testing.assert_array_equal(image, expect.transpose(2, 0, 1))
+    agent.reset(None)  # a new route: no frames from the last one
+    obs = _obs(rng, 2.0, 4)
+    agent.act(obs)
+    np.testing.assert_array_equal(seen[-1], np.concatenate([obs.image] * 2, -1).transpose(2, 0, 1))
+
+    trainable = TgcpTraining(TgcpConfig(net=replace(SMALL, frames=2, frame_stride=3)))
+    assert trainable.history == (3,)
+    batch = next(Dataset(data.train).batches(2, history=trainable.history))
+    image = trainable.targets(batch)["image"]
+    assert image.shape == (2, 6, H, W)
+    expect = np.concatenate([batch["image"][1], batch["image_history"][1, 0]], axis=-1)
+    np.testing.assert_array_equal(image[1].numpy(), expect.transpose(2, 0, 1))

@@ -408,19 +408,25 @@ class Dataset:
             raise DatasetError(f"shard {f}: unreadable ({exc})") from exc
 
     def samples(self, shuffle: bool = False, seed: int = 0, mix: int = 4,
-                skip: int = 0, selection: Sequence[np.ndarray] | None = None) -> Iterator[dict]:
+                skip: int = 0, selection: Sequence[np.ndarray] | None = None,
+                history: Sequence[int] = ()) -> Iterator[dict]:
         """Stream samples; with ``shuffle``, shards in random order and slots shuffled
         across ``mix`` shards at a time (only those shards' encoded frames in memory).
         The first ``skip`` samples of that order are passed over without decoding
         (resuming mid-epoch). ``selection`` (one array of slot indices per shard) streams
-        only those slots.
+        only those slots. ``history`` (slot offsets k > 0) adds the frames of slots t - k,
+        from the episode's first frame where t < k, as a driver that has just started has
+        seen no earlier one.
 
         Output
         ------
         : dict per slot: ``image`` ``[H, W, 3]`` uint8, each field of :func:`slot_fields`
           (one slot's array), ``town`` and ``weather`` (str), ``route``, ``episode`` (int),
-          ``slot`` (index in its episode).
+          ``slot`` (index in its episode); with ``history``, ``image_history``
+          ``[len(history), H, W, 3]`` uint8 in the order of ``history``.
         """
+        if any(int(k) < 1 for k in history):
+            raise ValueError(f"history offsets must be >= 1 slot, got {list(history)}")
         rng = np.random.default_rng(seed)
         order = rng.permutation(len(self.shards)) if shuffle else np.arange(len(self.shards))
         group = max(int(mix), 1) if shuffle else 1
@@ -441,6 +447,10 @@ class Dataset:
                 sh = loaded[j]
                 o = sh["png_offsets"]
                 sample = {"image": decode_image(sh["png"][o[t]:o[t + 1]])}
+                if history:
+                    past = [max(t - int(k), 0) for k in history]
+                    sample["image_history"] = np.stack(
+                        [decode_image(sh["png"][o[p]:o[p + 1]]) for p in past])
                 sample.update({k: sh[k][t] for k in self.fields})
                 sample.update({k: sh[k] for k in _IDS})
                 sample["slot"] = t
@@ -448,7 +458,7 @@ class Dataset:
 
     def batches(self, batch_size: int, shuffle: bool = False, seed: int = 0, mix: int = 4,
                 drop_last: bool = False, skip: int = 0,
-                selection: Sequence[np.ndarray] | None = None
+                selection: Sequence[np.ndarray] | None = None, history: Sequence[int] = ()
                 ) -> Iterator[dict[str, np.ndarray]]:
         """Stream batches of :meth:`samples`: each key stacked along a new first axis
         (``image`` ``[B, H, W, 3]`` uint8, ``town`` ``[B]`` str, ...)."""
@@ -456,7 +466,7 @@ class Dataset:
             raise ValueError(f"batch_size must be >= 1, got {batch_size}")
         chunk: list[dict[str, Any]] = []
         for sample in self.samples(shuffle=shuffle, seed=seed, mix=mix, skip=skip,
-                                   selection=selection):
+                                   selection=selection, history=history):
             chunk.append(sample)
             if len(chunk) == batch_size:
                 yield _stack(chunk)

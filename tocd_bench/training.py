@@ -75,6 +75,8 @@ class Trainable(abc.ABC):
 
     #: per-slot fields :meth:`select` reads; empty: every training slot is used
     select_fields: tuple[str, ...] = ()
+    #: slot offsets k whose frames (slot t - k) each batch also carries, ``image_history``
+    history: tuple[int, ...] = ()
 
     def select(self, fields: dict[str, np.ndarray], rng: np.random.Generator) -> np.ndarray:
         """Which slots of one training episode to train on: ``[n]`` bool from its
@@ -267,7 +269,7 @@ class Trainer:
         while True:
             source = self.data.batches(tc.batch_size, shuffle=True, seed=tc.seed * 1000 + epoch,
                                        mix=tc.mix, drop_last=True, skip=skip * tc.batch_size,
-                                       selection=self.selection)
+                                       selection=self.selection, history=self.t.history)
             yield from prefetch(source)
             epoch, skip = epoch + 1, 0
 
@@ -279,7 +281,8 @@ class Trainer:
         n = 0
         self.model.eval()
         with torch.inference_mode():
-            for i, batch in enumerate(self.val.batches(self.tc.batch_size)):
+            for i, batch in enumerate(self.val.batches(self.tc.batch_size,
+                                                       history=self.t.history)):
                 if self.tc.val_batches is not None and i >= self.tc.val_batches:
                     break
                 b = len(batch["image"])

@@ -28,6 +28,12 @@ class TgcpNetConfig:
     ----------
     image_height, image_width : int
         Camera frame size [px]; the network accepts only this size.
+    frames : int
+        Frames stacked on the channel axis: the current one and ``frames - 1`` earlier
+        ones. A single frame cannot tell a lead car that stands from one that drives off;
+        two frames show the gap change.
+    frame_stride : int
+        Slots between stacked frames (10: 0.5 s).
     channels : tuple[int, ...]
         Output channels of each conv stage (3x3 conv + BatchNorm + ReLU).
     strides : tuple[int, ...]
@@ -56,6 +62,8 @@ class TgcpNetConfig:
 
     image_height: int = 96
     image_width: int = 256
+    frames: int = 1
+    frame_stride: int = 10  # [slots]
     channels: tuple[int, ...] = (32, 48, 64, 96, 128)
     strides: tuple[int, ...] = (2, 2, 2, 2, 1)
     min_feature_size: int = 2
@@ -85,6 +93,9 @@ class TgcpNetConfig:
         if min(h, w) < self.min_feature_size:
             raise ValueError(f"image {self.image_height}x{self.image_width} is too small for the "
                              f"encoder: feature map {h}x{w} < {self.min_feature_size} cells")
+        if self.frames < 1 or self.frame_stride < 1:
+            raise ValueError(f"frames ({self.frames}) and frame_stride ({self.frame_stride}) "
+                             "must be >= 1")
         if not 1 <= self.n_future_ctrl <= self.n_waypoints:
             raise ValueError(f"need 1 <= n_future_ctrl ({self.n_future_ctrl}) <= n_waypoints "
                              f"({self.n_waypoints})")
@@ -119,7 +130,7 @@ class ImageEncoder(nn.Module):
 
     Input
     -----
-    image : [B, 3, H, W], float32 in [0, 1]
+    image : [B, 3 frames, H, W], float32 in [0, 1]
 
     Output
     ------
@@ -130,7 +141,7 @@ class ImageEncoder(nn.Module):
     def __init__(self, cfg: TgcpNetConfig):
         super().__init__()
         layers: list[nn.Module] = []
-        c_in = 3
+        c_in = 3 * cfg.frames
         for c_out, s in zip(cfg.channels, cfg.strides, strict=True):
             layers += [nn.Conv2d(c_in, c_out, 3, stride=s, padding=1, bias=False),
                        nn.BatchNorm2d(c_out), nn.ReLU(inplace=True)]
@@ -174,8 +185,9 @@ class TgcpNet(nn.Module):
 
     Input
     -----
-    image : [B, 3, H, W], uint8 in [0, 255] or float in [0, 1]
-        Camera frame (RGB), H, W as in the config.
+    image : [B, 3 frames, H, W], uint8 in [0, 255] or float in [0, 1]
+        Camera frames (RGB), H, W as in the config: the current frame's three channels,
+        then each earlier frame's, newest first.
     speed : [B], float
         Ego speed [m/s].
     command : [B], int64
@@ -231,10 +243,10 @@ class TgcpNet(nn.Module):
     def forward(self, image: torch.Tensor, speed: torch.Tensor, command: torch.Tensor,
                 target_point: torch.Tensor) -> dict[str, torch.Tensor]:
         cfg = self.cfg
-        expected = (3, cfg.image_height, cfg.image_width)
+        expected = (3 * cfg.frames, cfg.image_height, cfg.image_width)
         if image.dim() != 4 or tuple(image.shape[1:]) != expected:
-            raise ValueError(f"image shape {tuple(image.shape)} != [B, 3, {cfg.image_height}, "
-                             f"{cfg.image_width}]")
+            raise ValueError(f"image shape {tuple(image.shape)} != [B, {expected[0]}, "
+                             f"{cfg.image_height}, {cfg.image_width}]")
         if command.dtype.is_floating_point:
             raise ValueError(f"command must be an integer tensor, got {command.dtype}")
         if bool(((command < 1) | (command > N_COMMANDS)).any()):

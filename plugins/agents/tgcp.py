@@ -15,7 +15,10 @@ trajectory steer exceeds ``turning_steer``) ``lambda_c * traj + (1 - lambda_c) *
 otherwise ``lambda_c * ctrl + (1 - lambda_c) * traj``. Of the blended pedals only the larger
 is applied (throttle capped at ``max_throttle``), so one branch's brake cannot cancel the
 other's throttle into a car that stands still. The agent is not delay-aware (the paper's
-TGCP row): it acts for the current slot on the frame it received, however old.
+TGCP row): it acts for the current slot on the frame it received, however old. A network
+trained on stacked frames (``net.frames`` > 1) also gets the frames it received
+``net.frame_stride``, 2 ``net.frame_stride``, ... frames before (its first frame until it
+has seen that many).
 
 Weights come from ``checkpoint`` (default: the shipped ``checkpoints/tgcp.pt``, made by
 ``tocd-bench collect`` + ``tocd-bench train agent=tgcp``, recipe beside it); the network
@@ -26,6 +29,7 @@ model and the TCP loss on the collected labels.
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
@@ -108,6 +112,7 @@ class TgcpAgent(Agent):
         self._net: Any = None
         self._meta: dict[str, Any] = {}
         self._integral = 0.0
+        self._received: deque[np.ndarray] = deque(maxlen=1)
         self.last_output: dict[str, Any] = {}
 
     @property
@@ -136,11 +141,13 @@ class TgcpAgent(Agent):
         if self.cfg.threads is not None:
             torch.set_num_threads(int(self.cfg.threads))
         self._net = fold_batch_norm(net.eval())
+        self._received = deque(maxlen=(net.cfg.frames - 1) * net.cfg.frame_stride + 1)
 
     def reset(self, route: Route) -> None:
         if self._net is None:
             self._load()
         self._integral = 0.0
+        self._received.clear()
 
     def act(self, obs: EdgeObservation) -> Action:
         """One slot: the network on ``obs.image`` ``[H, W, 3]`` uint8 and m_t, then fusion."""
@@ -159,7 +166,7 @@ class TgcpAgent(Agent):
                              f"{net_cfg.image_width}: {TRAIN_HINT} on frames of this size")
         m = obs.measurements
         with torch.inference_mode():
-            out = self._net(torch.from_numpy(np.array(image)).permute(2, 0, 1)[None],
+            out = self._net(torch.from_numpy(self._stacked(image)).permute(2, 0, 1)[None],
                             torch.tensor([m.speed], dtype=torch.float32),
                             torch.tensor([int(m.command)], dtype=torch.int64),
                             torch.from_numpy(np.asarray(m.target_point, np.float32))[None])
@@ -184,6 +191,16 @@ class TgcpAgent(Agent):
         self.last_output = {"waypoints": waypoints, "traj": traj, "ctrl": control,
                             "turning": turning}
         return action
+
+    def _stacked(self, image: np.ndarray) -> np.ndarray:
+        """``[H, W, 3 frames]``: ``image`` and the earlier received frames, newest first."""
+        cfg = self._net.cfg
+        if cfg.frames == 1:
+            return np.array(image)
+        self._received.append(image)
+        last = len(self._received) - 1
+        return np.concatenate([self._received[max(last - j * cfg.frame_stride, 0)]
+                               for j in range(cfg.frames)], axis=-1)
 
     def _trajectory_command(self, waypoints: np.ndarray, speed: float) -> BranchCommand:
         """TCP's controller on ``waypoints`` ``[n, 2]`` (ego frame, x forward, y right [m])."""
@@ -239,6 +256,7 @@ class TgcpTraining(Trainable):
     def __init__(self, cfg: TgcpConfig) -> None:
         self.cfg = cfg
         cfg.net.validate()
+        self.history = tuple(j * cfg.net.frame_stride for j in range(1, cfg.net.frames))
         if not 0.0 < cfg.standstill_keep <= 1.0:
             raise ValueError(f"agent.standstill_keep must be in (0, 1], got "
                              f"{cfg.standstill_keep}")
@@ -289,8 +307,13 @@ class TgcpTraining(Trainable):
         def steer_accel(a: np.ndarray) -> np.ndarray:
             return np.stack([a[..., 0], a[..., 1] - a[..., 2]], -1).astype(np.float32)
 
+        frames = batch["image"][:, None]
+        if self.history:
+            frames = np.concatenate([frames, batch["image_history"]], axis=1)
+        b, f, h, w, c = frames.shape
         return {
-            "image": torch.from_numpy(batch["image"]).permute(0, 3, 1, 2).contiguous(),
+            # [B, F, H, W, 3] -> [B, 3 F, H, W], as the agent stacks its received frames
+            "image": torch.from_numpy(frames).permute(0, 1, 4, 2, 3).reshape(b, f * c, h, w),
             "speed": torch.from_numpy(batch["speed"].astype(np.float32)),
             "command": torch.from_numpy(batch["command"].astype(np.int64)),
             "target_point": torch.from_numpy(batch["target_point"].astype(np.float32)),
