@@ -509,7 +509,8 @@ def test_shipped_checkpoint_loads_with_its_recipe() -> None:
     assert beside.is_file(), f"no recipe beside {SHIPPED}"
     shipped_recipe = json.loads(beside.read_text())
     assert shipped_recipe["script"] == "scripts/train_tgcp.sh"
-    blob = checkpoint.load(SHIPPED, "agent", "tgcp")
+    # the default training config accepts it as `train.init` (same meta)
+    blob = checkpoint.load(SHIPPED, "agent", "tgcp", TgcpTraining(TgcpConfig()).meta())
     assert shipped_recipe["dataset"] == blob["recipe"]["dataset"]
     # the chain: each stage's datasets by hash, and the stage it was fine-tuned from
     stage = shipped_recipe

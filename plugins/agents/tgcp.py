@@ -92,8 +92,12 @@ class BranchCommand:
 
 
 def _meta(cfg: TgcpConfig) -> dict[str, Any]:
-    return {"net": asdict(cfg.net), "waypoint_stride": cfg.waypoint_stride,
-            "ctrl_stride": cfg.ctrl_stride}
+    net = asdict(cfg.net)
+    if cfg.net.frames == 1:
+        # single-frame checkpoints (the shipped one too) predate frame stacking: leaving
+        # the two fields out keeps their meta equal, so `train.init` accepts them
+        del net["frames"], net["frame_stride"]
+    return {"net": net, "waypoint_stride": cfg.waypoint_stride, "ctrl_stride": cfg.ctrl_stride}
 
 
 @register_agent("tgcp", config=TgcpConfig)
