@@ -201,7 +201,7 @@ class TgcpAgent(Agent):
         cfg = self._net.cfg
         if cfg.frames == 1:
             return np.array(image)
-        self._received.append(image)
+        self._received.append(np.array(image))  # a copy: a world may render in place
         last = len(self._received) - 1
         return np.concatenate([self._received[max(last - j * cfg.frame_stride, 0)]
                                for j in range(cfg.frames)], axis=-1)
