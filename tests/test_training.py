@@ -580,6 +580,7 @@ def test_stacked_frames_train_and_the_agent_stacks_what_it_received(data, tmp_pa
         obs = _obs(rng, 2.0, 4)
         received.append(obs.image)
         assert isinstance(agent.act(obs), Action)
+    assert len(seen) == 6  # the hook saw every slot's input
     for t, image in enumerate(seen):
         expect = np.concatenate([received[t], received[max(t - 3, 0)]], axis=-1)
         np.testing.assert_array_equal(image, expect.transpose(2, 0, 1))
