@@ -3,7 +3,8 @@
 # over OFDM at 0, 5, 10, 15 and 20 dB, each point the default test protocol (4 test towns x
 # 4 routes x 4 weathers x 3 repetitions = 192 episodes; JSCC-AE at 0 dB took 78 min on
 # 2 cores). Each point is its own run in runs/loop_jscc_protocol/CODEC_SNR; a point whose
-# record is complete is skipped, so the script can be stopped and started again.
+# record is complete is skipped and a stopped one goes on from its finished episodes
+# (partial/), so the script can be stopped and started again.
 # Endpoints first: 0 and 20 dB for both codecs, then 10, 5, 15. Points named as arguments
 # (CODEC_SNR, e.g. jscc_vae_0) run alone, in the order given.
 #   bash scripts/loop_jscc.sh && tocd-bench table runs/loop_jscc_protocol --by codec,channel.snr_db
@@ -24,7 +25,6 @@ for point in "${points[@]}"; do
   then
     continue
   fi
-  rm -rf "$out"
   .venv/bin/tocd-bench run agent=tgcp "codec=$codec" channel=ofdm "channel.snr_db=$snr" \
     eval.workers=2 progress=false "hydra.run.dir=$out"
 done

@@ -219,3 +219,72 @@ def test_record_names_the_commit_the_job_started_on(tmp_path, monkeypatch) -> No
     assert main(["run", *BASE, "eval.repetitions=1", f"hydra.run.dir={tmp_path}"]) == 0
     (rec,) = records(tmp_path)
     assert rec["git_commit"] == "at-start"
+
+
+def _journaled(folder: Path) -> int:
+    return len(list((folder / "partial").glob("[0-9]*.json")))
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="POSIX signals")
+@pytest.mark.parametrize(("stop", "workers"), [("SIGKILL", 2), ("SIGINT", 1)])
+def test_stopped_run_goes_on_where_it_stopped(tmp_path, stop, workers) -> None:
+    """A run stopped part-way (killed outright, or Ctrl-C) and started again with the same
+    command drives only the episodes it had not finished, and writes the record that an
+    uninterrupted run writes."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    argv = ["run", *BASE, "eval.repetitions=50", f"eval.workers={workers}"]
+    stopped = tmp_path / "stopped"
+    job = subprocess.Popen([sys.executable, "-c", "import sys; from tocd_bench.cli import "
+                            "main; sys.exit(main(sys.argv[1:]))", *argv,
+                            f"hydra.run.dir={stopped}"],
+                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 60
+        while _journaled(stopped) < 10 and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert job.poll() is None, "the run ended before it could be stopped"
+        job.send_signal(getattr(signal, stop))
+        code = job.wait(30)
+    finally:
+        if job.poll() is None:
+            job.kill()
+    kept = _journaled(stopped)
+    assert 10 <= kept < 100
+    if stop == "SIGINT":  # Ctrl-C: a record of what was driven, then the usual exit code
+        assert code == 130
+        (interim,) = records(stopped)
+        assert interim["status"] == "failed" and interim["error"] == "interrupted (Ctrl-C)"
+        assert len(interim["episodes"]) >= 10
+    assert main([*argv, f"hydra.run.dir={stopped}"]) == 0
+    assert main([*argv, f"hydra.run.dir={tmp_path / 'whole'}"]) == 0
+    (resumed,), (whole,) = records(stopped), records(tmp_path / "whole")
+    assert resumed["status"] == "ok" and resumed["resumed"]["episodes"] == kept
+    assert "resumed" not in whole
+    assert strip(resumed["episodes"]) == strip(whole["episodes"])
+    assert strip(resumed["summary"]) == strip(whole["summary"])
+    a, b = np.load(stopped / "frames.npz"), np.load(tmp_path / "whole" / "frames.npz")
+    assert sorted(a.files) == sorted(b.files)
+    assert all(np.array_equal(a[k], b[k]) for k in a.files)
+    assert not (stopped / "partial").exists(), "a finished job leaves no journal"
+
+
+def test_failed_run_goes_on_only_with_the_same_config(tmp_path, capsys) -> None:
+    """The episodes a failed job finished are kept for a rerun of the same job; another
+    config in that folder is refused with a one-line error, not mixed in."""
+    crash = [*BASE, "codec=slot_symbols", "codec.crash_at=45", f"hydra.run.dir={tmp_path}"]
+    assert main(["run", *crash]) == 2
+    assert _journaled(tmp_path) == 3  # route 0's three repetitions; route 1 crashed
+    capsys.readouterr()
+    assert main(["run", *crash]) == 2
+    assert "3 of 6 episodes were driven before" in capsys.readouterr().err
+    (rec,) = records(tmp_path)
+    assert rec["status"] == "failed" and rec["resumed"]["episodes"] == 3
+    assert len(rec["episodes"]) == 3
+    other = [a.replace("crash_at=45", "crash_at=46") for a in crash]
+    err = one_line_error(capsys, ["run", *other])
+    assert "holds episodes of another job (codec.crash_at was 45, is 46)" in err
+    assert "remove that folder" in err

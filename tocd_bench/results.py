@@ -193,12 +193,21 @@ def atomic_write(path: str | os.PathLike[str], data: bytes) -> Path:
     return path
 
 
+def to_json(obj: Any, indent: int | None = None, strict: bool = True) -> str:
+    """``obj`` as JSON, numpy values as lists or numbers. ``strict``: non-finite floats
+    as strings (see :func:`_finite`); else as Python's ``NaN``/``Infinity``, which
+    :func:`json.loads` reads back as floats."""
+    if not strict:
+        return json.dumps(obj, default=_jsonable, indent=indent)
+    plain = json.loads(json.dumps(obj, default=_jsonable))
+    return json.dumps(_finite(plain), indent=indent, allow_nan=False)
+
+
 def write_record(folder: str | os.PathLike[str], record: dict[str, Any]) -> Path:
     """Write ``record`` to ``folder/record.json`` atomically; returns the file path."""
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
-    plain = json.loads(json.dumps(record, default=_jsonable))
-    text = json.dumps(_finite(plain), indent=1, allow_nan=False) + "\n"
+    text = to_json(record, indent=1) + "\n"
     return atomic_write(folder / RECORD_NAME, text.encode("utf-8"))
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import io
 import os
+import sys
 import threading
 import time
 from collections.abc import Callable, Iterator
@@ -17,6 +18,7 @@ from omegaconf import DictConfig, OmegaConf
 from tocd_bench import registry
 from tocd_bench.base import Delay, World
 from tocd_bench.errors import one_line
+from tocd_bench.journal import EpisodeJournal, job_identity
 from tocd_bench.link import DigitalLink, LinkConfig
 from tocd_bench.loop import ClosedLoop
 from tocd_bench.results import atomic_write, git_commit, make_record, write_record
@@ -86,6 +88,8 @@ class Job:
     versions: dict[str, Any] = field(default_factory=dict)
     labels: dict[str, str] = field(default_factory=dict)  # plugin labels (backend in use)
     extra: dict[str, Any] = field(default_factory=dict)  # more top-level record keys
+    # run once the record of a successful job is written (e.g. dropping what it supersedes)
+    on_success: list[Callable[[], None]] = field(default_factory=list)
     # the code that ran: read at the start, as a commit made during a long job is not it
     git_commit: str | None = None
 
@@ -97,7 +101,8 @@ def run_job(
 
     A failure is recorded (``status: failed`` with a one-line error, and the
     episodes finished so far) rather than raised, so the other points of a sweep
-    run; the CLI reports it. With ``--debug`` it re-raises after recording.
+    run; the CLI reports it. With ``--debug`` it re-raises after recording. Ctrl-C
+    records the job as failed ("interrupted") and goes on up.
     """
     from hydra.core.hydra_config import HydraConfig
     from hydra.types import RunMode
@@ -118,12 +123,18 @@ def run_job(
     started = time.perf_counter()
     try:
         body(cfg, job)
+    except KeyboardInterrupt:
+        _write(job, cfg, hydra_cfg, "interrupted (Ctrl-C)", started)
+        raise
     except Exception as exc:
         error = one_line(exc)
         if os.environ.get("TOCD_DEBUG") == "1" or os.environ.get("HYDRA_FULL_ERROR") == "1":
             _write(job, cfg, hydra_cfg, error, started)
             raise
     _write(job, cfg, hydra_cfg, error, started)
+    if error is None:
+        for action in job.on_success:
+            action()
     return str(job.out)
 
 
@@ -162,15 +173,38 @@ def _drive(cfg: DictConfig, job: Job) -> None:
         raise ValueError(f"eval.workers must be >= 1, got {workers}")
     plan = episodes_of(cfg, built["world"])
     label = f"{choices['agent']} · {choices['codec']} · {choices['channel']}"
-    if workers == 1:
+    identity = job_identity(OmegaConf.to_container(cfg, resolve=True), job.versions["plugins"])
+    journal = EpisodeJournal(job.out, identity, plan, job.git_commit)
+    done, commits = journal.load()
+    if done:
+        job.extra["resumed"] = {"episodes": len(done),
+                                "git_commits": sorted({str(c) for c in commits})}
+        print(f"{job.out}: {len(done)} of {len(plan)} episodes were driven before; "
+              "going on from there", file=sys.stderr)
+    todo = [plan[i] for i in range(len(plan)) if i not in done]
+    fresh: Iterator[dict[str, Any]] = iter(())
+    if todo and workers == 1:
         loop = closed_loop(cfg, built)
-        episodes: Iterator[dict[str, Any]] = (
-            loop.run_episode(**ep, base_seed=int(cfg.eval.seed))
-            for ep in plan)
-    else:
-        episodes = _parallel_episodes(cfg, plan, min(workers, len(plan)))
-    _collect_rows(episodes, len(plan), job.episodes, job.frames, job.progress, label)
+        fresh = (loop.run_episode(**ep, base_seed=int(cfg.eval.seed)) for ep in todo)
+    elif todo:
+        fresh = _parallel_episodes(cfg, todo, min(workers, len(todo)))
+    _collect_rows(_in_plan_order(done, fresh, journal), len(plan), job.episodes, job.frames,
+                  job.progress, label)
     built["world"].close()
+    job.on_success.append(journal.remove)
+
+
+def _in_plan_order(done: dict[int, dict[str, Any]], fresh: Iterator[dict[str, Any]],
+                   journal: EpisodeJournal) -> Iterator[tuple[dict[str, Any], bool]]:
+    """Every episode of the plan in order, as ``(row, driven now)``: the journal's rows,
+    and between them the ``fresh`` ones, each kept in the journal as it arrives."""
+    for index in range(len(journal.plan)):
+        if index in done:
+            yield done[index], False
+        else:
+            row = next(fresh)
+            journal.add(index, row)
+            yield row, True
 
 
 # The episodes of one job in worker processes: each worker builds the job's plugins once
@@ -241,7 +275,7 @@ def _write(job: Job, cfg: DictConfig, hydra_cfg: Any, error: str | None, started
 
 
 def _collect_rows(
-    rows: Iterator[dict[str, Any]],
+    rows: Iterator[tuple[dict[str, Any], bool]],
     total: int,
     episodes: list[dict[str, Any]],
     frames: dict[str, np.ndarray],
@@ -249,15 +283,16 @@ def _collect_rows(
     label: str,
 ) -> None:
     """Append each finished episode's row (its per-frame series into ``frames``) as it
-    arrives, so that a failure keeps the episodes driven before it."""
+    arrives, so that a failure keeps the episodes driven before it. ``rows`` pairs each
+    row with whether it was driven now (the rate counts those only)."""
     from tocd_bench.progress import progress_bar
 
     fields = "episodes · {task.fields[rate]:>6.0f} slots/s · DS {task.fields[ds]}"
     with progress_bar(show, fields) as progress:
         task = progress.add_task(label, total=total, rate=0.0, ds="-")
         t0, slots = time.perf_counter(), 0
-        for row in rows:
-            slots += int(row.get("slots", 0))
+        for row, driven in rows:
+            slots += int(row.get("slots", 0)) if driven else 0
             frames.update({f"{len(episodes)}/{k}": v for k, v in row.pop("frames").items()})
             episodes.append(row)
             mean = sum(e["driving_score"] for e in episodes) / len(episodes)
