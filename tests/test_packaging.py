@@ -87,6 +87,11 @@ def test_wheel_holds_every_package_and_data_file(wheel):
     templates = {p.name for p in (REPO / "tocd_bench" / "templates").glob("*.tmpl")}
     assert templates and {f"tocd_bench/templates/{t}" for t in templates} <= names
     assert "tocd_bench/config/run.yaml" in names
+    shipped = [f"tocd_bench/config/experiment/{p.name}"
+               for p in (REPO / "tocd_bench" / "config" / "experiment").glob("*.yaml")]
+    shipped += [f"tocd_bench_plugins/{p.relative_to(REPO / 'plugins').as_posix()}"
+                for p in (REPO / "plugins").glob("*/checkpoints/*") if p.suffix in (".pt", ".json")]
+    assert len(shipped) >= 7 and set(shipped) <= names, sorted(set(shipped) - names)
 
 
 def test_plain_wheel_install_finds_builtin_plugins(wheel, tmp_path):
