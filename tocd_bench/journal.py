@@ -20,6 +20,7 @@ from __future__ import annotations
 import io
 import json
 import shutil
+import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -103,7 +104,7 @@ class EpisodeJournal:
                 item = json.loads(entry.read_text())
                 with np.load(entry.with_suffix(".npz")) as npz:
                     frames = {k: npz[k] for k in npz.files}
-            except (OSError, ValueError, KeyError) as exc:
+            except (OSError, ValueError, KeyError, zipfile.BadZipFile) as exc:
                 raise self._fail(f"holds an unreadable episode {entry.name} ({exc})") from exc
             if index >= len(self.plan) or item.get("plan") != self.plan[index]:
                 raise self._fail(f"holds episode {index} of another plan")
@@ -116,7 +117,7 @@ class EpisodeJournal:
             a, b = _flat(saved.get(part, {})), _flat(self.identity[part])
             for key in sorted(set(a) | set(b)):
                 if a.get(key, "<unset>") != b.get(key, "<unset>"):
-                    name = key if part == "config" else f"{key} version"
+                    name = key if part == "config" else f"plugin {key}"
                     return f"{name} was {a.get(key, '<unset>')!r}, is {b.get(key, '<unset>')!r}"
         return None
 
