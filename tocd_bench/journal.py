@@ -17,7 +17,6 @@ resumed job writes the record an uninterrupted one would, up to timings.
 
 from __future__ import annotations
 
-import io
 import json
 import shutil
 import zipfile
@@ -26,7 +25,8 @@ from typing import Any
 
 import numpy as np
 
-from tocd_bench.results import atomic_write, to_json
+from tocd_bench.results import atomic_write, to_json, write_npz
+from tocd_bench.tables import flatten
 
 JOURNAL_DIR = "partial"
 _JOB = "job.json"
@@ -39,19 +39,10 @@ class JournalError(ValueError):
     """A journal that does not belong to this job, or cannot be read."""
 
 
-def _flat(obj: Any, prefix: str = "") -> dict[str, Any]:
-    if isinstance(obj, dict):
-        out: dict[str, Any] = {}
-        for k, v in obj.items():
-            out.update(_flat(v, f"{prefix}{k}."))
-        return out or {prefix.rstrip("."): {}}
-    return {prefix.rstrip("."): obj}
-
-
 def job_identity(config: dict[str, Any], plugin_versions: dict[str, Any]) -> dict[str, Any]:
     """What a job's episodes depend on: its resolved config without
     :data:`RESULT_INDEPENDENT` keys, and the plugins' versions (checkpoint hashes)."""
-    flat = {k: v for k, v in _flat(config).items() if k not in RESULT_INDEPENDENT}
+    flat = {k: v for k, v in flatten(config).items() if k not in RESULT_INDEPENDENT}
     return json.loads(to_json({"config": flat, "plugins": plugin_versions}))
 
 
@@ -114,7 +105,7 @@ class EpisodeJournal:
 
     def _first_difference(self, saved: dict[str, Any]) -> str | None:
         for part in ("plugins", "config"):
-            a, b = _flat(saved.get(part, {})), _flat(self.identity[part])
+            a, b = flatten(saved.get(part, {})), flatten(self.identity[part])
             for key in sorted(set(a) | set(b)):
                 if a.get(key, "<unset>") != b.get(key, "<unset>"):
                     name = key if part == "config" else f"plugin {key}"
@@ -124,9 +115,7 @@ class EpisodeJournal:
     def add(self, index: int, row: dict[str, Any]) -> None:
         """Keep episode ``index``'s finished ``row`` (its ``"frames"`` in a .npz beside)."""
         stem = self.dir / f"{index:05d}"
-        buffer = io.BytesIO()
-        np.savez_compressed(buffer, **row["frames"])
-        atomic_write(stem.with_suffix(".npz"), buffer.getvalue())
+        write_npz(stem.with_suffix(".npz"), row["frames"])
         body = {k: v for k, v in row.items() if k != "frames"}
         item = {"plan": self.plan[index], "row": body, "git_commit": self.git_commit}
         # the .json last: it is what marks the episode as done; not strict, so that a

@@ -193,6 +193,17 @@ def atomic_write(path: str | os.PathLike[str], data: bytes) -> Path:
     return path
 
 
+def write_npz(path: str | os.PathLike[str], arrays: dict[str, Any]) -> Path:
+    """Write ``arrays`` (name -> numpy array) to ``path`` as a compressed .npz, atomically."""
+    import io
+
+    import numpy as np
+
+    buffer = io.BytesIO()
+    np.savez_compressed(buffer, **arrays)
+    return atomic_write(path, buffer.getvalue())
+
+
 def to_json(obj: Any, indent: int | None = None, strict: bool = True) -> str:
     """``obj`` as JSON, numpy values as lists or numbers. ``strict``: non-finite floats
     as strings (see :func:`_finite`); else as Python's ``NaN``/``Infinity``, which

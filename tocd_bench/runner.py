@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import io
 import os
 import sys
 import threading
@@ -21,7 +20,7 @@ from tocd_bench.errors import one_line
 from tocd_bench.journal import EpisodeJournal, job_identity
 from tocd_bench.link import DigitalLink, LinkConfig
 from tocd_bench.loop import ClosedLoop
-from tocd_bench.results import atomic_write, git_commit, make_record, write_record
+from tocd_bench.results import git_commit, make_record, write_npz, write_record
 from tocd_bench.score import ScoreConfig
 
 
@@ -257,9 +256,7 @@ def _write(job: Job, cfg: DictConfig, hydra_cfg: Any, error: str | None, started
     out, frames = job.out, job.frames
     if frames:
         out.mkdir(parents=True, exist_ok=True)
-        buffer = io.BytesIO()
-        np.savez_compressed(buffer, **frames)
-        atomic_write(out / "frames.npz", buffer.getvalue())
+        write_npz(out / "frames.npz", frames)
     record = make_record(
         kind=job.kind, status="failed" if error else "ok", error=error,
         config=OmegaConf.to_container(cfg, resolve=True), choices=job.choices,
