@@ -75,6 +75,7 @@ def wheel(tmp_path_factory) -> Path:
         capture_output=True, text=True, env=_clean_env(), timeout=120,
     )
     assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    (out / "build.log").write_text(proc.stdout + proc.stderr)
     (built,) = out.glob("tocd_bench-*.whl")
     return built
 
@@ -92,6 +93,12 @@ def test_wheel_holds_every_package_and_data_file(wheel):
     shipped += [f"tocd_bench_plugins/{p.relative_to(REPO / 'plugins').as_posix()}"
                 for p in (REPO / "plugins").glob("*/checkpoints/*") if p.suffix in (".pt", ".json")]
     assert len(shipped) >= 7 and set(shipped) <= names, sorted(set(shipped) - names)
+
+
+def test_every_shipped_folder_is_a_listed_package(wheel):
+    """setuptools warns of (and will stop shipping) data folders missing from `packages`."""
+    log = (wheel.parent / "build.log").read_text()
+    assert "is absent from the `packages` configuration" not in log, log[-3000:]
 
 
 def test_plain_wheel_install_finds_builtin_plugins(wheel, tmp_path):
