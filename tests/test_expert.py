@@ -163,6 +163,28 @@ def test_keeps_distance_to_slower_lead_vehicle():
     assert agent.last_plan.reason == "vehicle"
 
 
+def test_lead_stands_plans_from_the_gap_alone():
+    """With ``lead_stands`` the command behind a lead car is the same whether it stands or
+    drives on (a frame cannot show which); by default the expert follows a moving one."""
+    route = straight_route()
+
+    def decide(lead_v: float, **overrides) -> tuple[Action, np.ndarray]:
+        agent = expert(**overrides)
+        agent.reset(route)
+        lead = ActorState(3, "vehicle", np.array([14.0, 0.0]), 0.0, np.array([lead_v, 0.0]),
+                          4.5, 1.8)
+        action = agent.act(observe(privileged(route, Car(0.0, 0.0, 0.0, 5.0), 0, [lead])))
+        return action, agent.last_plan.waypoints
+
+    still, wp_still = decide(0.0, lead_stands=True)
+    moving, wp_moving = decide(6.0, lead_stands=True)
+    assert still == moving
+    np.testing.assert_array_equal(wp_still, wp_moving)
+    assert still.brake > 0.0
+    default_still, default_moving = decide(0.0)[0], decide(6.0)[0]
+    assert default_still.brake > 0.0 and default_moving.throttle > 0.0
+
+
 def test_stops_behind_parked_car_blocking_the_lane_but_passes_one_at_the_kerb():
     route = straight_route()
     for y, expect_stop in [(0.5, True), (2.9, False)]:

@@ -74,6 +74,10 @@ class ExpertConfig(PluginConfig):
     time_gap: float = 1.2  # [s] time gap to a lead vehicle
     min_gap: float = 3.0  # [m] bumper-to-bumper gap at standstill (vehicles, parked cars)
     gap_gain: float = 0.5  # [1/s] speed reduction per metre of gap deficit
+    # plan every lead vehicle as if it stood still: the decision then rests on the gap and
+    # the ego's speed, which one camera frame shows, and not on the lead's speed, which it
+    # does not (a student that cannot tell a standing lead car from a leaving one creeps)
+    lead_stands: bool = False
     pedestrian_margin: float = 3.0  # [m] front bumper to a pedestrian's path when stopped
     lateral_margin: float = 0.4  # [m] clearance added to the half widths for "in path"
     prediction_time: float = 6.0  # [s] how far ahead pedestrians' motion is extrapolated
@@ -442,7 +446,8 @@ class ExpertAgent(Agent):
                 continue
             # follow a vehicle at its speed along the route; parked cars stand still
             moving = kind[i] == "vehicle"
-            v_along = max(float(vel[i] @ tj[i * nt]), 0.0) if moving else 0.0
+            v_along = (max(float(vel[i] @ tj[i * nt]), 0.0)
+                       if moving and not cfg.lead_stands else 0.0)
             why = "vehicle" if moving else "static"
             gap = float(rear[i, 0]) - s_ego - cfg.min_gap - cfg.time_gap * speed
             if gap >= 0.0:
