@@ -444,7 +444,8 @@ class ExpertAgent(Agent):
             if kind[i] == "pedestrian":
                 cons.append((float(rear[i, 0]) - cfg.pedestrian_margin, 0.0, "pedestrian"))
                 continue
-            # follow a vehicle at its speed along the route; parked cars stand still
+            # follow a vehicle at its speed along the route (as if standing with lead_stands);
+            # parked cars stand still
             moving = kind[i] == "vehicle"
             v_along = (max(float(vel[i] @ tj[i * nt]), 0.0)
                        if moving and not cfg.lead_stands else 0.0)
