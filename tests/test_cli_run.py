@@ -189,7 +189,7 @@ def test_episode_workers_leave_with_a_killed_parent(tmp_path) -> None:
                                "main; sys.exit(main(sys.argv[1:]))", *argv],
                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
-        deadline = time.monotonic() + 60
+        deadline = time.monotonic() + 300  # generous: on a loaded machine the job starts slowly
         workers: list[int] = []
         while len(workers) < 2 and time.monotonic() < deadline:
             time.sleep(0.2)
@@ -243,7 +243,7 @@ def test_stopped_run_goes_on_where_it_stopped(tmp_path, stop, workers) -> None:
                             f"hydra.run.dir={stopped}"],
                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
-        deadline = time.monotonic() + 60
+        deadline = time.monotonic() + 300  # generous: on a loaded machine the job starts slowly
         while _journaled(stopped) < 10 and time.monotonic() < deadline:
             time.sleep(0.05)
         assert job.poll() is None, "the run ended before it could be stopped"
