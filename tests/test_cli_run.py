@@ -189,7 +189,7 @@ def test_episode_workers_leave_with_a_killed_parent(tmp_path) -> None:
                                "main; sys.exit(main(sys.argv[1:]))", *argv],
                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
-        deadline = time.monotonic() + 300  # generous: on a loaded machine the job starts slowly
+        deadline = time.monotonic() + 60
         workers: list[int] = []
         while len(workers) < 2 and time.monotonic() < deadline:
             time.sleep(0.2)
@@ -238,12 +238,15 @@ def test_stopped_run_goes_on_where_it_stopped(tmp_path, stop, workers) -> None:
 
     argv = ["run", *BASE, "eval.repetitions=50", f"eval.workers={workers}"]
     stopped = tmp_path / "stopped"
-    job = subprocess.Popen([sys.executable, "-c", "import sys; from tocd_bench.cli import "
-                            "main; sys.exit(main(sys.argv[1:]))", *argv,
+    # SIGINT's default handler, in case pytest runs as a background job, whose children
+    # inherit SIGINT ignored: Ctrl-C would then not reach the job
+    job = subprocess.Popen([sys.executable, "-c", "import signal, sys; signal.signal("
+                            "signal.SIGINT, signal.default_int_handler); from tocd_bench.cli "
+                            "import main; sys.exit(main(sys.argv[1:]))", *argv,
                             f"hydra.run.dir={stopped}"],
                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
-        deadline = time.monotonic() + 300  # generous: on a loaded machine the job starts slowly
+        deadline = time.monotonic() + 60
         while _journaled(stopped) < 10 and time.monotonic() < deadline:
             time.sleep(0.05)
         assert job.poll() is None, "the run ended before it could be stopped"
