@@ -323,3 +323,72 @@ def test_crossing_pedestrian_waits_for_a_standing_car():
         kinds += [e.kind for e in info["step"].events]
     assert "collision_pedestrian" not in kinds
     assert tr.p_cross[0]  # still waiting on the road beside the car
+
+
+def _lamp_red(img: np.ndarray) -> np.ndarray:
+    r, g, b = (img[..., k].astype(int) for k in range(3))
+    return (r > 200) & (g < 80) & (b < 80)
+
+
+@pytest.mark.parametrize("weather", ["ClearNoon", "HardRainNight"])
+def test_brake_lamps_show_on_the_rear_of_a_braking_car(weather):
+    from tocd_bench_plugins.worlds.pymunk_town import camera as cam
+
+    w = make(**EMPTY)
+    w.reset(0, {"town": "test_town05", "route": 0, "weather": weather})
+    x, y, h = w.ego.state()[:3]
+    ahead = complex(x, y) + 8.0 * complex(math.cos(h), math.sin(h))
+    _, _, _, corners, colours = cam.actor_shapes(1, 0, 0, np.array([2]))  # a white car
+    up = np.array([[-w.cfg.camera.mount_height, 1.5 - w.cfg.camera.mount_height]])
+    lamps = 1 if weather == "HardRainNight" else 0
+
+    def red_pixels(facing: complex, braking: bool) -> np.ndarray:
+        scene = cam.Scene(np.array([ahead]), np.array([facing]), corners, up, colours,
+                          w.light_state, lamps, np.array([braking]))
+        w.effects.k = 0
+        return _lamp_red(w.camera.render((x, y, h), scene, w.effects))
+
+    away = complex(math.cos(h), math.sin(h))
+    lit = red_pixels(away, True) & ~red_pixels(away, False)
+    assert lit.sum() >= 10
+    rows, cols = np.nonzero(lit)
+    assert abs(cols.mean() - w.cfg.camera.width / 2) < 10  # on the car straight ahead
+    # brake lamps sit at the rear: a braking car that faces the ego shows none
+    assert not (red_pixels(-away, True) & ~red_pixels(-away, False)).any()
+
+
+def test_brake_lamps_follow_npc_deceleration():
+    w = make(n_vehicles=20, n_pedestrians=0, n_parked=0)
+    obs, _ = w.reset(2, {"town": "train_town01", "route": 3, "weather": "ClearNoon"})
+    tr = w.traffic
+    seen = {"accelerating": 0, "braking": 0, "held": 0}
+    for _ in range(300):
+        before = tr.v_speed.copy()
+        obs, *_ = w.step(follow(obs, 6.0))
+        dv, lit = tr.v_speed - before, tr.v_braking
+        rising, slowing = dv > 1e-9, dv < -tr.BRAKE_LAMP_DECEL * w.tau * 1.01
+        held = (tr.v_speed == 0.0) & (before == 0.0)
+        assert not lit[rising].any()
+        assert lit[slowing].all()
+        seen["accelerating"] += int(rising.sum())
+        seen["braking"] += int(slowing.sum())
+        seen["held"] += int((held & lit).sum())
+    assert min(seen.values()) > 0, seen  # queues at red lights hold their lamps lit
+
+
+def test_brake_lamps_change_frames_not_the_episode():
+    opts = {"town": "train_town01", "route": 5, "weather": "ClearNoon"}
+    runs = []
+    for lamps in (False, True):
+        w = make(brake_lamps=lamps)
+        obs, _ = w.reset(3, opts)
+        frames, poses = [], []
+        for _ in range(150):
+            obs, *_ = w.step(follow(obs, 6.0))
+            frames.append(obs.image)
+            poses.append(w.traffic.v_pos.copy())
+        runs.append((np.array(frames), np.array(poses)))
+    (off, pose_off), (on, pose_on) = runs
+    np.testing.assert_array_equal(pose_off, pose_on)
+    lit = _lamp_red(on) & ~_lamp_red(off)
+    assert lit.any(axis=(1, 2)).mean() > 0.1  # a lead car with its lamps lit is often in view

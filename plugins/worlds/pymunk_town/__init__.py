@@ -93,6 +93,7 @@ class PymunkTownConfig(PluginConfig):
     ped_clearance: float = 12.0  # [m] no crossing starts with a vehicle this close
     goal_radius: float = 3.0  # [m] the episode ends within this distance of the route end
     train_routes: int = 1000  # route ids 0..train_routes-1 exist in training towns
+    brake_lamps: bool = False  # NPC vehicles light brake lamps when braking or standing
     render_threads: int = 1  # OpenCV threads (process-wide); 1 is fastest for small frames
     camera: CameraConfig = field(default_factory=CameraConfig)
 
@@ -315,7 +316,9 @@ class PymunkTown(World):
         # camera
         apos, adir = self._poses
         corners, colours = self._shape[3], self._shape[4]
-        scene = cam.Scene(apos, adir, corners, self._up, colours, self.light_state, self._lamps)
+        braking = self.traffic.v_braking if self.cfg.brake_lamps else None
+        scene = cam.Scene(apos, adir, corners, self._up, colours, self.light_state, self._lamps,
+                          braking)
         self.effects.k = int(self.camera_rng.integers(1 << 30))
         image = self.camera.render((x, y, h), scene, self.effects)
         obs = Observation(image, meas,

@@ -32,6 +32,8 @@ PARKED_COLOUR = (110, 100, 90)
 PED_COLOUR = (240, 120, 20)
 LIGHT_COLOURS = ((40, 255, 60), (255, 210, 0), (255, 30, 30))
 TAIL_LAMP, HEAD_LAMP = (255, 40, 30), (255, 245, 200)
+# where brake lamps are drawn they outshine the tail lamps, as on a real car
+BRAKE_LAMP, DIM_TAIL_LAMP = (255, 30, 20), (160, 25, 20)
 SHIFT = 2  # fixed-point bits for sub-pixel polygon drawing
 
 
@@ -290,15 +292,30 @@ class Camera:
             cv2.fillConvexPoly(img, cv2.convexHull(pts[n].reshape(8, 2)), body, cv2.LINE_AA,
                                SHIFT)
             cv2.fillConvexPoly(img, tops[n], lid, cv2.LINE_AA, SHIFT)
-            if k < scene.lamps:
+            night = k < scene.lamps
+            braking = scene.braking is not None and k < len(scene.braking) and scene.braking[k]
+            rear = (scene.dir[k] * back).real > 0
+            if braking and rear:
+                # two rear lamps and the centre high-mounted stop lamp, day and night
+                near = inv[n, 2, 0]
+                spots = [(2, 3, 0.0, 0.55, 0.2 * near), (2, 3, 1.0, 0.55, 0.2 * near),
+                         (2, 3, 0.5, 0.9, 0.12 * near)]
+                colour = BRAKE_LAMP
+            elif night:
                 # seen from behind: red tail lamps at the rear corners, else white head lamps
-                rear = (scene.dir[k] * back).real > 0
-                pair, colour = ((2, 3), TAIL_LAMP) if rear else ((0, 1), HEAD_LAMP)
-                r = max(int(0.15 * inv[n, 0, 0] * one), one // 2)
-                w = 0.55  # lamp height as a fraction of the box
-                for q in pair:
-                    ub, vb, vt = pts[n, q, 0, 0], pts[n, q, 0, 1], pts[n, q, 1, 1]
-                    lamps.append(((int(ub), int(vb + (vt - vb) * w)), r, colour))
+                pair = (2, 3) if rear else (0, 1)
+                spots = [(*pair, a, 0.55, 0.15 * inv[n, 0, 0]) for a in (0.0, 1.0)]
+                tail = TAIL_LAMP if scene.braking is None else DIM_TAIL_LAMP
+                colour = tail if rear else HEAD_LAMP
+            else:
+                continue
+            # spot: between corners q0 and q1 at fraction a, at height fraction w, radius [px]
+            for q0, q1, a, w, radius in spots:
+                ub = pts[n, q0, 0, 0] + (pts[n, q1, 0, 0] - pts[n, q0, 0, 0]) * a
+                vb = pts[n, q0, 0, 1] + (pts[n, q1, 0, 1] - pts[n, q0, 0, 1]) * a
+                vt = pts[n, q0, 1, 1] + (pts[n, q1, 1, 1] - pts[n, q0, 1, 1]) * a
+                r = max(int(radius * one), one // 2)
+                lamps.append(((int(ub), int(vb + (vt - vb) * w)), r, colour))
         return lamps
 
     def _poles(self, img: np.ndarray, cam: complex, back: complex, state: np.ndarray
@@ -380,6 +397,9 @@ class Scene:
         ``[K]`` int light states (index into ``LIGHT_COLOURS``).
     lamps : int
         The first ``lamps`` actors show head/tail lamps (NPC vehicles at night).
+    braking : numpy.ndarray | None
+        ``[N]`` bool: which of the first ``N`` actors (NPC vehicles) have lit brake lamps;
+        ``None``: the world draws no brake lamps (and its tail lamps at full brightness).
     """
 
     pos: np.ndarray
@@ -389,6 +409,7 @@ class Scene:
     colours: list[tuple[tuple[int, int, int], tuple[int, int, int]]]
     light_state: np.ndarray
     lamps: int = 0
+    braking: np.ndarray | None = None
 
 
 def actor_shapes(n_vehicles: int, n_peds: int, n_parked: int, vehicle_colour: np.ndarray
