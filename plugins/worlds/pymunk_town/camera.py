@@ -294,28 +294,29 @@ class Camera:
             cv2.fillConvexPoly(img, tops[n], lid, cv2.LINE_AA, SHIFT)
             night = k < scene.lamps
             braking = scene.braking is not None and k < len(scene.braking) and scene.braking[k]
+            if not (night or braking):
+                continue
             rear = (scene.dir[k] * back).real > 0
             if braking and rear:
                 # two rear lamps and the centre high-mounted stop lamp, day and night
                 near = inv[n, 2, 0]
-                spots = [(2, 3, 0.0, 0.55, 0.2 * near), (2, 3, 1.0, 0.55, 0.2 * near),
-                         (2, 3, 0.5, 0.9, 0.12 * near)]
+                spots = [(0.0, 0.55, 0.2 * near), (1.0, 0.55, 0.2 * near),
+                         (0.5, 0.9, 0.12 * near)]
                 colour = BRAKE_LAMP
             elif night:
                 # seen from behind: red tail lamps at the rear corners, else white head lamps
-                pair = (2, 3) if rear else (0, 1)
-                spots = [(*pair, a, 0.55, 0.15 * inv[n, 0, 0]) for a in (0.0, 1.0)]
+                spots = [(a, 0.55, 0.15 * inv[n, 0, 0]) for a in (0.0, 1.0)]
                 tail = TAIL_LAMP if scene.braking is None else DIM_TAIL_LAMP
                 colour = tail if rear else HEAD_LAMP
             else:
                 continue
-            # spot: between corners q0 and q1 at fraction a, at height fraction w, radius [px]
-            for q0, q1, a, w, radius in spots:
-                ub = pts[n, q0, 0, 0] + (pts[n, q1, 0, 0] - pts[n, q0, 0, 0]) * a
-                vb = pts[n, q0, 0, 1] + (pts[n, q1, 0, 1] - pts[n, q0, 0, 1]) * a
-                vt = pts[n, q0, 1, 1] + (pts[n, q1, 1, 1] - pts[n, q0, 1, 1]) * a
+            # spot: at fraction a from the left to the right corner of the face seen (rear:
+            # corners 2, 3; front: 0, 1), at height fraction w of the box, radius [px]
+            c0, c1 = pts[n, 2:4] if rear else pts[n, 0:2]  # each [2 (bottom, top), 2 (u, v)]
+            for a, w, radius in spots:
+                (u, vb), (_, vt) = c0 + (c1 - c0) * a
                 r = max(int(radius * one), one // 2)
-                lamps.append(((int(ub), int(vb + (vt - vb) * w)), r, colour))
+                lamps.append(((int(u), int(vb + (vt - vb) * w)), r, colour))
         return lamps
 
     def _poles(self, img: np.ndarray, cam: complex, back: complex, state: np.ndarray
