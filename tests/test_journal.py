@@ -61,3 +61,37 @@ def test_an_unreadable_episode_is_one_clear_error(tmp_path) -> None:
     npz.write_bytes(npz.read_bytes()[:40])  # a torn copy: a zip's head, no directory
     with pytest.raises(JournalError, match="unreadable episode 00000.json"):
         journal.load()
+
+
+@pytest.mark.parametrize(("value", "accepted"), [(False, True), (True, False)])
+def test_a_key_added_since_is_accepted_only_at_its_default(tmp_path, value, accepted) -> None:
+    # the journal of an older release, before the option codec.new_option existed
+    journal = EpisodeJournal(tmp_path, job_identity(CONFIG, PLUGINS), PLAN, None)
+    journal.load()
+    journal.add(0, _row(10.0))
+    newer = {**CONFIG, "codec": {"name": "raw", "new_option": value}}
+    defaults = {"codec.name": "raw", "codec.new_option": False}
+    other = EpisodeJournal(tmp_path, job_identity(newer, PLUGINS), PLAN, None, defaults)
+    if accepted:
+        assert sorted(other.load()[0]) == [0] and other.added_keys == ["codec.new_option"]
+    else:
+        with pytest.raises(JournalError, match="codec.new_option was '<unset>', is True"):
+            other.load()
+
+
+@pytest.mark.parametrize("choices", [["agent=expert"], ["codec=jscc_ae", "channel=ofdm",
+                                                        "agent=tgcp"]])
+def test_the_defaults_a_journal_is_checked_against_are_the_composed_defaults(choices) -> None:
+    from hydra import compose, initialize_config_module
+    from omegaconf import OmegaConf
+
+    from tocd_bench import registry
+    from tocd_bench.config import schema
+    from tocd_bench.runner import default_identity
+
+    registry.discover()
+    schema.store()
+    with initialize_config_module("tocd_bench.config", version_base=None):
+        cfg = compose("run", overrides=choices)
+    composed = job_identity(OmegaConf.to_container(cfg, resolve=True), {})["config"]
+    assert default_identity(cfg) == composed

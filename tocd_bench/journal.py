@@ -13,6 +13,10 @@ the record::
 Each file is written atomically, so a stop leaves whole episodes only. Episodes are
 deterministic given the config and their plan entry (their seeds derive from it), so a
 resumed job writes the record an uninterrupted one would, up to timings.
+
+A newer tocd-bench may have config keys that the journal's job did not know. Such a key
+at its default leaves the episodes as they were (an option is added so that, off, nothing
+changes), so the journal stays this job's; set to anything else, it is another job.
 """
 
 from __future__ import annotations
@@ -60,12 +64,17 @@ class EpisodeJournal:
         The job's episodes (town, route, weather, repetition), in order.
     git_commit : str or None
         The code driving this job's episodes, kept with each one.
+    defaults : dict or None
+        The flattened default config of the job's plugins and schema: a key the journal
+        lacks is accepted at this value (:attr:`added_keys` lists them after :meth:`load`).
     """
 
     def __init__(self, folder: Path, identity: dict[str, Any], plan: list[dict[str, Any]],
-                 git_commit: str | None) -> None:
+                 git_commit: str | None, defaults: dict[str, Any] | None = None) -> None:
         self.dir = Path(folder) / JOURNAL_DIR
         self.identity, self.plan, self.git_commit = identity, plan, git_commit
+        self.defaults = json.loads(to_json(defaults or {}))
+        self.added_keys: list[str] = []
 
     def _fail(self, what: str) -> JournalError:
         return JournalError(f"{self.dir} {what}: remove that folder to start the job afresh, "
@@ -104,9 +113,14 @@ class EpisodeJournal:
         return done, commits
 
     def _first_difference(self, saved: dict[str, Any]) -> str | None:
+        self.added_keys = []
         for part in ("plugins", "config"):
             a, b = flatten(saved.get(part, {})), flatten(self.identity[part])
             for key in sorted(set(a) | set(b)):
+                if (part == "config" and key not in a and key in self.defaults
+                        and b[key] == self.defaults[key]):
+                    self.added_keys.append(key)
+                    continue
                 if a.get(key, "<unset>") != b.get(key, "<unset>"):
                     name = key if part == "config" else f"plugin {key}"
                     return f"{name} was {a.get(key, '<unset>')!r}, is {b.get(key, '<unset>')!r}"

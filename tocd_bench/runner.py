@@ -151,6 +151,19 @@ def drive_job(cfg: DictConfig) -> str:
     return run_job(cfg, "drive", {"eval.seed": int(cfg.eval.seed)}, _drive)
 
 
+def default_identity(cfg: DictConfig) -> dict[str, Any]:
+    """The :func:`job_identity` config of ``cfg``'s plugins and schema left at their
+    defaults (flattened): what a journal's missing keys are compared with."""
+    from tocd_bench.config.schema import RunConfig
+
+    tree = OmegaConf.to_container(OmegaConf.structured(RunConfig))
+    for kind in registry.KINDS:
+        name = str(cfg[kind].name)
+        tree[kind] = OmegaConf.to_container(
+            OmegaConf.structured(registry.get(kind, name).config(name=name)))
+    return job_identity(tree, {})["config"]
+
+
 def closed_loop(cfg: DictConfig, built: dict[str, Any]) -> ClosedLoop:
     """The closed loop of a ``tocd-bench run`` config over its ``built`` plugins."""
     return ClosedLoop(
@@ -173,12 +186,16 @@ def _drive(cfg: DictConfig, job: Job) -> None:
     plan = episodes_of(cfg, built["world"])
     label = f"{choices['agent']} · {choices['codec']} · {choices['channel']}"
     identity = job_identity(OmegaConf.to_container(cfg, resolve=True), job.versions["plugins"])
-    journal = EpisodeJournal(job.out, identity, plan, job.git_commit)
+    journal = EpisodeJournal(job.out, identity, plan, job.git_commit, default_identity(cfg))
     done, commits = journal.load()
     if done:
         job.extra["resumed"] = {"episodes": len(done),
                                 "git_commits": sorted({str(c) for c in commits})}
-        print(f"{job.out}: {len(done)} of {len(plan)} episodes were driven before; "
+        added = ""
+        if journal.added_keys:
+            job.extra["resumed"]["config_keys_added"] = journal.added_keys
+            added = f" (they predate {', '.join(journal.added_keys)}, at the default)"
+        print(f"{job.out}: {len(done)} of {len(plan)} episodes were driven before{added}; "
               "going on from there", file=sys.stderr)
     todo = [plan[i] for i in range(len(plan)) if i not in done]
     fresh: Iterator[dict[str, Any]] = iter(())
