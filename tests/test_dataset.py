@@ -62,7 +62,8 @@ def test_samples_stream_with_shapes_and_dtypes(tiny) -> None:
                 "action": ((3,), np.float32), "executed": ((3,), np.float32),
                 "perturbed": ((), np.bool_), "target_speed": ((), np.float32),
                 "waypoints": ((40, 2), np.float32), "plan_speeds": ((40,), np.float32),
-                "future_actions": ((25, 3), np.float32), "future_mask": ((25,), np.bool_)}
+                "future_actions": ((25, 3), np.float32), "future_mask": ((25,), np.bool_),
+                "affordances": ((4,), np.float32)}
     for key, (shape, dtype) in expected.items():
         assert np.shape(first[key]) == shape and np.asarray(first[key]).dtype == dtype, key
     assert first["town"] == "train_town01" and first["episode"] == 0 and first["slot"] == 0
@@ -72,6 +73,41 @@ def test_samples_stream_with_shapes_and_dtypes(tiny) -> None:
     seen = sorted((int(e), int(s)) for b in batches
                   for e, s in zip(b["episode"], b["slot"], strict=True))
     assert seen == sorted((e, s) for e in range(2) for s in range(60))  # each slot once
+
+
+def test_the_expert_scene_facts_are_recorded_with_their_names(tiny) -> None:
+    from tocd_bench_plugins.agents.expert import AFFORDANCES, ExpertConfig
+
+    ds = Dataset(tiny)
+    assert ds.affordances == list(AFFORDANCES)
+    horizon = ExpertConfig(name="expert").horizon
+    facts = {k: np.concatenate([ds.load_shard(i)["affordances"][:, j]
+                                for i in range(len(ds.shards))])
+             for j, k in enumerate(AFFORDANCES)}
+    assert set(np.unique(facts["light_stop"])) <= {0.0, 1.0}
+    assert facts["light_distance"].min() >= -1.0 and facts["light_distance"].max() <= horizon
+    assert facts["lead_gap"].max() <= horizon and facts["lead_speed"].min() >= 0.0
+    # no light ahead means nothing to stop for
+    assert not facts["light_stop"][facts["light_distance"] == horizon].any()
+
+
+def test_a_set_without_scene_facts_mixes_with_one_that_has_them(tiny, tmp_path) -> None:
+    from tocd_bench.dataset import DatasetWriter, open_datasets
+
+    ds = Dataset(tiny)
+    old = DatasetWriter(tmp_path / "old", ds.image_shape, 40, 25)  # as collected before
+    sample = next(ds.samples())
+    arrays = {k: np.asarray(sample[k])[None] for k in ds.fields
+              if k not in ("future_actions", "future_mask", "affordances")}
+    old.add_episode({"town": "t", "route": 0, "weather": "w", "episode": 0}, arrays,
+                    [sample["image"]])
+    old.finish({}, {})
+    assert Dataset(tmp_path / "old").affordances == []
+    both = open_datasets([tiny, tmp_path / "old"])
+    assert both.affordances == [] and "affordances" not in both.fields
+    assert len(list(both.samples())) == len(ds) + 1
+    assert "affordances" not in next(both.batches(4))
+    assert open_datasets([tiny, tiny]).affordances == ds.affordances
 
 
 def test_future_actions_are_the_labels_shifted_with_an_end_mask(tiny) -> None:

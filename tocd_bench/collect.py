@@ -1,7 +1,8 @@
 """Expert dataset collection: ``tocd-bench collect [overrides]``.
 
 A labelling agent (``agent=expert``: any agent exposing ``last_plan`` with
-``action``, ``waypoints`` ``[P, 2]``, ``speeds`` ``[P]`` and ``target_speed``) drives
+``action``, ``waypoints`` ``[P, 2]``, ``speeds`` ``[P]`` and ``target_speed``, and
+optionally scene facts: ``affordances`` names on the agent, values in each plan) drives
 the world's training towns (:class:`~tocd_bench.config.schema.CollectConfig`: towns,
 weathers, a range of route ids, seeds) from the privileged state, with no link and no
 delay. Perturbed episodes add steering noise to the executed command for short
@@ -90,6 +91,12 @@ def check_config(cc: CollectConfig) -> None:
                          f"1 <= min <= max, got {list(d.window)}")
 
 
+def labeller_affordances(agent: Agent) -> tuple[str, ...]:
+    """Names of the scene facts in each of ``agent``'s plans (``last_plan.affordances``);
+    a labeller without them gives none."""
+    return tuple(getattr(agent, "affordances", ()))
+
+
 def episode_plan(world: World, cc: CollectConfig) -> list[dict[str, Any]]:
     """The episodes to drive, each checked by the world: ``town``, ``route``,
     ``weather``, ``episode`` (index) and ``seed`` (the episode seed)."""
@@ -155,6 +162,8 @@ def drive_episode(
     cols: dict[str, list[Any]] = {k: [] for k in (
         "speed", "command", "target_point", "timestamp", "action", "executed", "perturbed",
         "target_speed", "waypoints", "plan_speeds")}
+    if labeller_affordances(agent):
+        cols["affordances"] = []
     images: list[np.ndarray] = []
     window, offset, braking = 0, 0.0, False
     d = cc.dagger
@@ -206,6 +215,8 @@ def drive_episode(
             ("waypoints", plan.waypoints), ("plan_speeds", plan.speeds),
         ):
             cols[key].append(value)
+        if "affordances" in cols:
+            cols["affordances"].append(plan.affordances)
         try:
             obs, _, terminated, truncated, info = world.step(executed)
         except Exception as exc:
@@ -254,7 +265,8 @@ def record_episodes(
             data = drive_episode(world, agent, names, ep, cc, score, on_slot, driver)
             if writer is None:
                 writer = DatasetWriter(folder, data.images[0].shape,
-                                       data.arrays["waypoints"].shape[1], cc.future_slots)
+                                       data.arrays["waypoints"].shape[1], cc.future_slots,
+                                       labeller_affordances(agent))
             settle()
             ids = {k: ep[k] for k in ("town", "route", "weather", "episode", "seed")}
             pending = (pool.submit(writer.add_episode, ids, data.arrays, data.images), data.row)

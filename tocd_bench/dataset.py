@@ -17,7 +17,8 @@ without one is an unfinished collection. Members, ``n`` the episode's slots:
   the default filter choice saves 2 % and costs 1.3 ms);
   ``png_offsets`` ``[n + 1]`` int64: frame i is ``png[offsets[i]:offsets[i + 1]]``;
 - one array ``[n, *shape]`` per entry of :func:`slot_fields` (m_t, the labeller's
-  action and plan, the executed command, the perturbation flag, the future actions).
+  action and plan, the executed command, the perturbation flag, the future actions, and
+  the labeller's scene facts when it has any: ``affordances``, named in the manifest).
 
 The content hash is the SHA-256 of the shards' ``name sha256`` lines in order: it
 changes with any recorded byte and with nothing else (not the output path, the
@@ -66,7 +67,8 @@ class FieldSpec:
     doc: str = ""
 
 
-def slot_fields(plan_slots: int, future_slots: int) -> dict[str, FieldSpec]:
+def slot_fields(plan_slots: int, future_slots: int,
+                affordances: Sequence[str] = ()) -> dict[str, FieldSpec]:
     """The per-slot arrays of a shard (and of a sample), in storage order.
 
     Parameters
@@ -75,9 +77,12 @@ def slot_fields(plan_slots: int, future_slots: int) -> dict[str, FieldSpec]:
         P, slots of the labeller's planned trajectory (the expert's: 40).
     future_slots : int
         K, future actions recorded per slot.
+    affordances : sequence of str
+        Names of the labeller's scene facts per slot (the expert's ``AFFORDANCES``); none:
+        no ``affordances`` field.
     """
     f4 = "float32"
-    return {
+    fields = {
         "speed": FieldSpec(f4, (), "ego speed [m/s] (m_t)"),
         "command": FieldSpec("int8", (), "navigation command, RoadOption 1..4 (m_t)"),
         "target_point": FieldSpec(f4, (2,), "next route node, ego frame x fwd, y right [m]"),
@@ -92,6 +97,10 @@ def slot_fields(plan_slots: int, future_slots: int) -> dict[str, FieldSpec]:
         "future_actions": FieldSpec(f4, (future_slots, 3), "labels at t+1..t+K (0 past end)"),
         "future_mask": FieldSpec("bool", (future_slots,), "future_actions[k] exists"),
     }
+    if affordances:
+        fields["affordances"] = FieldSpec(f4, (len(affordances),), "the labeller's scene "
+                                          "facts: " + ", ".join(affordances))
+    return fields
 
 
 def future_actions(actions: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
@@ -178,19 +187,20 @@ class DatasetWriter:
         Output folder (created); it must not already hold a manifest.
     image_shape : tuple[int, int, int]
         ``(H, W, 3)`` of every frame.
-    plan_slots, future_slots : int
+    plan_slots, future_slots, affordances :
         See :func:`slot_fields`.
     """
 
     def __init__(self, folder: str | os.PathLike[str], image_shape: tuple[int, int, int],
-                 plan_slots: int, future_slots: int) -> None:
+                 plan_slots: int, future_slots: int, affordances: Sequence[str] = ()) -> None:
         self.folder = Path(folder)
         if (self.folder / MANIFEST).exists():
             raise DatasetError(f"{self.folder / MANIFEST} exists: {self.folder} already holds "
                                "a dataset; pick another output folder")
         self.folder.mkdir(parents=True, exist_ok=True)
         self.image_shape = tuple(int(v) for v in image_shape)
-        self.fields = slot_fields(plan_slots, future_slots)
+        self.fields = slot_fields(plan_slots, future_slots, affordances)
+        self.affordances = list(affordances)
         self.future_slots = future_slots
         self.shards: list[dict[str, Any]] = []
         self.bytes_images = 0
@@ -273,6 +283,7 @@ class DatasetWriter:
             "fields": {k: {"dtype": v.dtype, "shape": list(v.shape), "doc": v.doc}
                        for k, v in self.fields.items()},
             "future_slots": self.future_slots,
+            "affordances": self.affordances,
             "shards": self.shards,
             "config": config,
             "recipe": recipe,
@@ -346,6 +357,7 @@ class Dataset:
                 raise DatasetError(f"shard {f}: {f.stat().st_size} bytes, manifest says "
                                    f"{s['bytes']} (truncated or replaced)")
         self.manifest = m
+        self.affordances = [str(a) for a in m.get("affordances", [])]  # older sets: none
         self.shards = shards
         self.paths = [self.folder / s["file"] for s in shards]
         if verify:
@@ -481,8 +493,10 @@ def open_datasets(folders: str | os.PathLike[str] | Sequence[str | os.PathLike[s
 
     The parts must share the frame size and the per-slot fields (the same ``collect``
     settings for plan and future lengths); e.g. the expert's set and an on-policy
-    (``collect.dagger``) set. The union's ``content_hash`` hashes the parts' hashes in
-    order, so another mix or order is another training set.
+    (``collect.dagger``) set. The labeller's scene facts (``affordances``) are kept only
+    if every part has the same ones: a set collected before they were recorded still mixes
+    with a newer one, without them. The union's ``content_hash`` hashes the parts' hashes
+    in order, so another mix or order is another training set.
 
     Raises
     ------
@@ -497,12 +511,18 @@ def open_datasets(folders: str | os.PathLike[str] | Sequence[str | os.PathLike[s
     if len(parts) == 1:
         return parts[0]
     first = parts[0]
+
+    def required(fields: dict[str, FieldSpec]) -> dict[str, FieldSpec]:
+        return {k: v for k, v in fields.items() if k != "affordances"}
+
     for d in parts[1:]:
-        if d.image_shape != first.image_shape or d.fields != first.fields:
+        if d.image_shape != first.image_shape or required(d.fields) != required(first.fields):
             raise DatasetError(f"dataset {d.folder} does not match {first.folder}: frames "
                                f"{d.image_shape} vs {first.image_shape}, fields must be equal "
                                "(collect both with the same world and collect.future_slots)")
     union = copy.copy(first)
+    if any(d.affordances != first.affordances for d in parts):
+        union.fields, union.affordances = required(first.fields), []
     union.folder = Path(" + ".join(str(d.folder) for d in parts))
     union.shards = [s for d in parts for s in d.shards]
     union.paths = [p for d in parts for p in d.paths]

@@ -23,7 +23,9 @@ It reads the world's privileged state (route, actors, lights) and drives with
 
 After every :meth:`ExpertAgent.act` the agent stores an :class:`ExpertPlan` in
 ``last_plan``: the action, the positions it expects to reach at the next
-``plan_slots`` slots (ego frame, x forward, y right [m]) and its target speed.
+``plan_slots`` slots (ego frame, x forward, y right [m]), its target speed, and the
+scene facts it read off the privileged state (:data:`AFFORDANCES`), which a student
+that sees only the camera frame may learn to predict as auxiliary targets.
 Everything is deterministic.
 """
 
@@ -44,6 +46,13 @@ _ACTOR_FIELDS = operator.attrgetter("position", "velocity", "heading", "length",
 _MAX_VEHICLE_SPEED, _MAX_PEDESTRIAN_SPEED = 15.0, 2.5  # [m/s] bounds for the reach pre-filter
 _ROUTE_PAD = 80.0  # [m] straight extension past the goal, so that previews never run out
 _EPS = 1e-6
+# scene facts of ExpertPlan.affordances, in order:
+# light_distance [m]: front bumper to the stop line of the route's next light within the
+#   horizon (the horizon if none); light_stop: 1 if the expert stops for that light (red, or
+#   a yellow it can stop for), else 0; lead_gap [m]: bumper to bumper, along the route, to
+#   the nearest moving vehicle in the path now (the horizon if none); lead_speed [m/s]: that
+#   vehicle's speed along the route (0 if none)
+AFFORDANCES = ("light_distance", "light_stop", "lead_gap", "lead_speed")
 
 
 @dataclass
@@ -117,6 +126,8 @@ class ExpertPlan:
     reason : str
         The binding constraint of the target speed: ``limit``, ``curve``,
         ``light``, ``pedestrian``, ``vehicle`` or ``static``.
+    affordances : numpy.ndarray
+        ``[len(AFFORDANCES)]`` float32 scene facts at slot ``t``, see :data:`AFFORDANCES`.
     """
 
     action: Action
@@ -124,6 +135,7 @@ class ExpertPlan:
     speeds: np.ndarray
     target_speed: float
     reason: str
+    affordances: np.ndarray
 
 
 @dataclass
@@ -234,6 +246,7 @@ class ExpertAgent(Agent):
     """
 
     consumes = frozenset({"privileged"})
+    affordances = AFFORDANCES  # what each plan's ``affordances`` holds (collect records it)
 
     def __init__(self, cfg: ExpertConfig) -> None:
         super().__init__(cfg)
@@ -304,6 +317,7 @@ class ExpertAgent(Agent):
         v2cap, why = r.caps(cruise2)
         v2cap, why = v2cap[i0:i1], why[i0:i1]  # views: `_profile` copies before writing
         cons: list[tuple[float, float, str]] = []  # (s_c [m], v_c [m/s], reason)
+        self._scene = [cfg.horizon, 0.0, cfg.horizon, 0.0]  # AFFORDANCES, filled below
         self._light_constraints(p, s_ego, speed, half_len, cons)
         if p.actors:
             crossings: list[_Crossing] = []
@@ -348,7 +362,8 @@ class ExpertAgent(Agent):
                 action = Action(steer=steer, throttle=0.0, brake=min(-u * cfg.brake_gain, 1.0))
 
         self._plan = None
-        self._plan_inputs = (action, s_ego, speed, target, reason, ws, v2prof, ex, ey, ch, sh)
+        self._plan_inputs = (action, s_ego, speed, target, reason, ws, v2prof, ex, ey, ch, sh,
+                             self._scene)
         return action
 
     # ------------------------------------------------------------------ constraints
@@ -358,6 +373,7 @@ class ExpertAgent(Agent):
         """Stop points before red lights, and before yellow ones it can stop for comfortably."""
         cfg = self.cfg
         front = s_ego + half_len
+        first = True
         for s_line, lid in p.route_lights:
             if s_line < front - 0.5:
                 continue  # already across (a little overlap still counts as at the line)
@@ -376,6 +392,9 @@ class ExpertAgent(Agent):
             else:
                 self._yellow.pop(lid, None)
                 stop = light.state == "red"
+            if first:
+                self._scene[0:2] = [s_line - front, float(stop)]
+                first = False
             if stop:
                 cons.append((s_line - cfg.stop_line_margin - half_len, 0.0, "light"))
 
@@ -447,8 +466,10 @@ class ExpertAgent(Agent):
             # follow a vehicle at its speed along the route (as if standing with lead_stands);
             # parked cars stand still
             moving = kind[i] == "vehicle"
-            v_along = (max(float(vel[i] @ tj[i * nt]), 0.0)
-                       if moving and not cfg.lead_stands else 0.0)
+            v_lead = max(float(vel[i] @ tj[i * nt]), 0.0) if moving else 0.0
+            if moving and float(rear[i, 0]) - s_ego < self._scene[2]:
+                self._scene[2:4] = [float(rear[i, 0]) - s_ego, v_lead]
+            v_along = 0.0 if cfg.lead_stands else v_lead
             why = "vehicle" if moving else "static"
             gap = float(rear[i, 0]) - s_ego - cfg.min_gap - cfg.time_gap * speed
             if gap >= 0.0:
@@ -559,7 +580,7 @@ class ExpertAgent(Agent):
 
     def _make_plan(self, action: Action, s_ego: float, speed: float, target: float,
                    reason: str, ws: np.ndarray, v2prof: np.ndarray, ex: float, ey: float,
-                   ch: float, sh: float) -> ExpertPlan:
+                   ch: float, sh: float, scene: list[float]) -> ExpertPlan:
         """Future positions at each slot: the profile, capped by an acceleration ramp
         from the current speed, integrated in time along the route."""
         cfg, r = self.cfg, self._route
@@ -577,4 +598,5 @@ class ExpertAgent(Agent):
         y = np.interp(s_k, r.s, r.points[:, 1]) - ey
         wp = np.stack([x * ch + y * sh, x * sh - y * ch], axis=1).astype(np.float32)
         return ExpertPlan(action=action, waypoints=wp, speeds=v_k.astype(np.float32),
-                          target_speed=target, reason=reason)
+                          target_speed=target, reason=reason,
+                          affordances=np.array(scene, np.float32))
