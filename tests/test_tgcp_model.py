@@ -98,6 +98,34 @@ def test_losses_finite_and_backward():
         tgcp_loss(out, {"waypoints": targets["waypoints"]})
 
 
+def test_affordance_head_predicts_the_named_facts_and_trains_the_encoder():
+    """With ``affordances`` the net gains a head from both branches' joint features; its
+    squared error joins the loss and its gradient reaches the image encoder."""
+    cfg = TgcpNetConfig(**{**SMALL.__dict__, "affordances": ("light_stop", "light_distance")})
+    torch.manual_seed(0)
+    net = TgcpNet(cfg)
+    out = net(*_inputs(cfg, 3))
+    assert out["affordances"].shape == (3, 2)
+    targets = dict(_targets(cfg, 3), affordances=torch.tensor([[1.0, 0.2], [0.0, 1.0],
+                                                               [0.0, 0.6]]))
+    terms = tgcp_loss(out, targets)
+    assert torch.allclose(terms["affordance"],
+                          ((out["affordances"] - targets["affordances"]) ** 2).mean())
+    without = tgcp_loss(out, {k: v for k, v in targets.items() if k != "affordances"})
+    weight = TgcpLossWeights().aux * TgcpLossWeights().affordance
+    assert torch.allclose(terms["total"], without["total"] + weight * terms["affordance"])
+    net.zero_grad()
+    terms["affordance"].backward()
+    assert net.encoder.net[0].weight.grad.abs().sum() > 0
+
+    with pytest.raises(ValueError, match=r"affordances target \(3, 4\) != prediction"):
+        tgcp_loss(out, dict(targets, affordances=torch.zeros(3, 4)))
+    plain = TgcpNet(SMALL)(*_inputs(SMALL, 3))
+    assert "affordances" not in plain
+    with pytest.raises(ValueError, match="no affordance head"):
+        tgcp_loss(plain, targets)
+
+
 def test_masked_future_steps_do_not_count():
     torch.manual_seed(0)
     out = TgcpNet(SMALL)(*_inputs(SMALL, 2))

@@ -255,6 +255,48 @@ def test_train_init_and_resume_errors_are_one_line(sandbox, capsys, data, traine
         assert message in err, (argv, err)
 
 
+def test_scene_fact_head_trains_on_the_experts_facts_and_its_checkpoint_drives(
+        sandbox, capsys, data, tmp_path) -> None:
+    """agent.net.affordances adds a head trained on the dataset's scene facts (scaled by
+    agent.affordance_scales); its checkpoint records the names and scales and drives."""
+    facts = ["agent.net.affordances=[light_stop,lead_gap]"]
+    out = tmp_path / "out"
+    assert main(["train", *NET, *FAST, *facts, f"train.data={data.train}",
+                 f"train.val_data={data.val}", "train.batch_size=8", "train.max_steps=6",
+                 "train.log_every=3", "train.val_every=6", f"train.out={out}",
+                 f"hydra.run.dir={tmp_path / 'job'}"]) == 0
+    rows = _rows(out)
+    assert {r["split"] for r in rows} == {"train", "val"}
+    assert all(np.isfinite(float(r["affordance"])) for r in rows)
+    meta = checkpoint.load(out / training.MODEL, "agent", "tgcp")["meta"]
+    assert meta["net"]["affordances"] == ["light_stop", "lead_gap"]
+    assert meta["affordance_scales"] == {"light_stop": 1.0, "lead_gap": 50.0}
+
+    cfg = TgcpConfig(net=replace(SMALL, affordances=("light_stop", "lead_gap")))
+    trainable = TgcpTraining(cfg)
+    train = Dataset(data.train)
+    trainable.check(train)
+    batch = next(train.batches(8))
+    names = train.affordances
+    expected = batch["affordances"][:, [names.index("light_stop"), names.index("lead_gap")]]
+    got = trainable.targets(batch)["affordances"].numpy()
+    np.testing.assert_allclose(got, expected / np.array([1.0, 50.0]), rtol=1e-6)
+
+    assert main([*RUN, *CAMERA, f"agent.checkpoint={out / training.MODEL}",
+                 f"hydra.run.dir={tmp_path / 'drive'}"]) == 0
+
+    ok = [*NET, *FAST, "train.max_steps=1", f"train.data={data.train}", "train.batch_size=8"]
+    cases = [
+        (["agent.net.affordances=[colour]"], "agent.net.affordances names ['colour'] without "
+                                             "a scale"),
+        (["agent.net.affordances=[colour]", "+agent.affordance_scales.colour=1.0"],
+         f"dataset {data.train} has no scene facts ['colour']"),
+    ]
+    for i, (argv, message) in enumerate(cases):
+        err = one_line_error(capsys, ["train", *ok, *argv, f"hydra.run.dir={tmp_path}/e{i}"])
+        assert message in err, (argv, err)
+
+
 def test_fine_tuning_on_a_union_of_datasets(data, trained, tmp_path) -> None:
     """train.init starts from the weights (step 0 loss as the trained model's, not a fresh
     one's); a list train.data trains on every part, recorded with their hashes."""

@@ -58,6 +58,12 @@ class TgcpNetConfig:
         Speed normalisation [m/s] for the measurement encoder.
     target_scale : float
         Position normalisation [m] for the target point and waypoint inputs.
+    affordances : tuple[str, ...]
+        Scene facts an auxiliary head predicts from the joint features of both branches
+        (names of the dataset's ``affordances``, e.g. the distance to the next stop line and
+        whether the expert stops there); empty: no head. The head is trained only (its output
+        drives nothing): it makes the features carry what the actions depend on, as TCP's
+        speed head does.
     """
 
     image_height: int = 96
@@ -75,6 +81,7 @@ class TgcpNetConfig:
     n_future_ctrl: int = 4
     speed_scale: float = 10.0  # [m/s]
     target_scale: float = 20.0  # [m]
+    affordances: tuple[str, ...] = ()
 
     def feature_size(self) -> tuple[int, int]:
         """Height and width of the encoder's final feature map [cells]."""
@@ -107,7 +114,7 @@ class TgcpLossWeights:
 
     ``total = traj * (L_wp + feat * L_feat_traj)
     + ctrl * (L_ctrl + ctrl_future * L_ctrl_future + feat * L_feat_ctrl)
-    + aux * (value * L_value + speed * L_speed)``.
+    + aux * (value * L_value + speed * L_speed + affordance * L_affordance)``.
     """
 
     traj: float = 1.0
@@ -117,6 +124,7 @@ class TgcpLossWeights:
     feat: float = 0.05
     value: float = 0.001
     speed: float = 0.05
+    affordance: float = 1.0  # not in TCP: the auxiliary scene-fact head (net.affordances)
     beta_eps: float = 0.01  # expert actions mapped to [0, 1] are clamped to (eps, 1 - eps)
 
 
@@ -205,7 +213,9 @@ class TgcpNet(nn.Module):
         ``value_traj``, ``value_ctrl`` [B]: value predictions of the two branches;
         ``traj_feature`` [B, feature_dim]: trajectory feature r^traj;
         ``ctrl_features`` [B, 1 + n_future_ctrl, feature_dim]: control features r^ctrl;
-        ``traj_hidden`` [B, n_waypoints, feature_dim]: trajectory GRU states.
+        ``traj_hidden`` [B, n_waypoints, feature_dim]: trajectory GRU states;
+        ``affordances`` [B, len(affordances)]: the scene facts, in the units the head was
+        trained in (only with ``cfg.affordances``).
     """
 
     def __init__(self, cfg: TgcpNetConfig):
@@ -239,6 +249,7 @@ class TgcpNet(nn.Module):
         self.wp_att = SpatialAttention(2 * d, k, h * w)
         self.merge = _mlp(d + c, d, d)
         self.output_ctrl = _mlp(d, d, d)
+        self.affordance_head = _mlp(2 * d, k, len(cfg.affordances)) if cfg.affordances else None
 
     def forward(self, image: torch.Tensor, speed: torch.Tensor, command: torch.Tensor,
                 target_point: torch.Tensor) -> dict[str, torch.Tensor]:
@@ -276,6 +287,8 @@ class TgcpNet(nn.Module):
         out["traj_hidden"] = torch.stack(traj_hidden, 1)
 
         feat = self.join_ctrl(torch.cat([self.init_att(meas, fmap), meas], 1))
+        if self.affordance_head is not None:
+            out["affordances"] = self.affordance_head(torch.cat([j_traj, feat], 1))
         out["value_ctrl"] = self.value_ctrl(feat).squeeze(1)
         params = self.policy_head(feat)
         features, all_params = [feat], [params]
@@ -348,16 +361,19 @@ def tgcp_loss(out: dict[str, torch.Tensor], batch: dict[str, torch.Tensor],
         [B, n_future_ctrl, 2] the same for the next slots; ``future_mask`` [B, n_future_ctrl]
         bool, False past the episode's end; ``speed`` [B] measured speed [m/s]. Optional:
         ``value`` [B]; ``traj_feature`` [B, feature_dim]; ``ctrl_features``
-        [B, 1 + n_future_ctrl, feature_dim]. Our expert has no value or latent features
-        (unlike Roach in TCP): those terms are skipped when their keys are absent.
+        [B, 1 + n_future_ctrl, feature_dim]; ``affordances`` [B, n] scene facts, scaled as
+        the head is to predict them (needs ``out["affordances"]``). Our expert has no value
+        or latent features (unlike Roach in TCP): those terms are skipped when their keys are
+        absent.
     weights : TgcpLossWeights or None
         Defaults to the paper's weights.
 
     Output
     ------
     dict of scalar tensors: ``total`` and the unweighted terms ``wp``, ``ctrl``,
-    ``ctrl_future``, ``speed``, plus ``value``, ``feat_traj``, ``feat_ctrl`` when their targets
-    are present. The Beta NLL is unbounded below, so ``total`` can become negative.
+    ``ctrl_future``, ``speed``, plus ``value``, ``feat_traj``, ``feat_ctrl``, ``affordance``
+    (mean squared error) when their targets are present. The Beta NLL is unbounded below, so
+    ``total`` can become negative.
     """
     w = weights or TgcpLossWeights()
     missing = [k for k in REQUIRED_TARGETS if k not in batch]
@@ -384,6 +400,16 @@ def tgcp_loss(out: dict[str, torch.Tensor], batch: dict[str, torch.Tensor],
         v = batch["value"].float()
         terms["value"] = 0.5 * (F.mse_loss(out["value_traj"], v) + F.mse_loss(out["value_ctrl"], v))
         aux = aux + w.value * terms["value"]
+    if "affordances" in batch:
+        if "affordances" not in out:
+            raise ValueError("batch has affordance targets but the network has no affordance "
+                             "head (TgcpNetConfig.affordances is empty)")
+        target = batch["affordances"].float()
+        if target.shape != out["affordances"].shape:
+            raise ValueError(f"affordances target {tuple(target.shape)} != prediction "
+                             f"{tuple(out['affordances'].shape)}")
+        terms["affordance"] = F.mse_loss(out["affordances"], target)
+        aux = aux + w.affordance * terms["affordance"]
     if "traj_feature" in batch:
         terms["feat_traj"] = F.mse_loss(out["traj_feature"], batch["traj_feature"].float())
         traj = traj + w.feat * terms["feat_traj"]

@@ -76,6 +76,10 @@ class TgcpConfig(PluginConfig):
     ctrl_stride: int = 5  # [slots] between future control steps
     net: TgcpNetConfig = field(default_factory=TgcpNetConfig)
     loss: TgcpLossWeights = field(default_factory=TgcpLossWeights)
+    # scale of each scene fact net.affordances may name (the expert's): the head predicts
+    # value / scale, so each squared error is of order one (light_stop is 0 or 1)
+    affordance_scales: dict[str, float] = field(default_factory=lambda: {
+        "light_distance": 50.0, "light_stop": 1.0, "lead_gap": 50.0, "lead_speed": 10.0})
 
 
 @dataclass(frozen=True)
@@ -97,7 +101,12 @@ def _meta(cfg: TgcpConfig) -> dict[str, Any]:
         # single-frame checkpoints (the shipped one too) predate frame stacking: leaving
         # the two fields out keeps their meta equal, so `train.init` accepts them
         del net["frames"], net["frame_stride"]
-    return {"net": net, "waypoint_stride": cfg.waypoint_stride, "ctrl_stride": cfg.ctrl_stride}
+    meta = {"net": net, "waypoint_stride": cfg.waypoint_stride, "ctrl_stride": cfg.ctrl_stride}
+    if cfg.net.affordances:
+        meta["affordance_scales"] = {a: cfg.affordance_scales[a] for a in cfg.net.affordances}
+    else:
+        del net["affordances"]  # as frames: checkpoints without the head predate it
+    return meta
 
 
 @register_agent("tgcp", config=TgcpConfig)
@@ -252,7 +261,8 @@ class TgcpTraining(Trainable):
     Labels per slot t: waypoints = the expert's planned positions at t + k *
     ``waypoint_stride`` (k = 1..n_waypoints); action = (steer, throttle - brake); future
     actions the expert's at t + k * ``ctrl_stride`` (k = 1..n_future_ctrl), masked past
-    the episode's end; speed = the measured speed.
+    the episode's end; speed = the measured speed; with ``net.affordances``, those of the
+    labeller's scene facts, each divided by its ``affordance_scales`` entry.
     """
 
     select_fields = ("speed", "waypoints")
@@ -264,6 +274,15 @@ class TgcpTraining(Trainable):
         if not 0.0 < cfg.standstill_keep <= 1.0:
             raise ValueError(f"agent.standstill_keep must be in (0, 1], got "
                              f"{cfg.standstill_keep}")
+        unscaled = [a for a in cfg.net.affordances if a not in cfg.affordance_scales]
+        if unscaled:
+            raise ValueError(f"agent.net.affordances names {unscaled} without a scale: add "
+                             f"them to agent.affordance_scales (has "
+                             f"{sorted(cfg.affordance_scales)})")
+        if len(set(cfg.net.affordances)) != len(cfg.net.affordances):
+            raise ValueError(f"agent.net.affordances {list(cfg.net.affordances)} names one "
+                             "twice")
+        self._affordance_columns: list[int] | None = None  # of the dataset's, set by check
 
     def select(self, fields: dict[str, np.ndarray], rng: np.random.Generator) -> np.ndarray:
         """Keep every slot but a ``standstill_keep`` share of those where the car stands
@@ -298,6 +317,17 @@ class TgcpTraining(Trainable):
             raise ValueError(f"dataset {dataset.folder} records {future} future actions, "
                              f"fewer than n_future_ctrl * ctrl_stride = "
                              f"{net.n_future_ctrl * cfg.ctrl_stride}")
+        if net.affordances:
+            missing = [a for a in net.affordances if a not in dataset.affordances]
+            if missing:
+                raise ValueError(f"dataset {dataset.folder} has no scene facts {missing} (it "
+                                 f"has {dataset.affordances or 'none'}): collect it again "
+                                 "with the expert labelling, or set agent.net.affordances=[]")
+            columns = [dataset.affordances.index(a) for a in net.affordances]
+            if self._affordance_columns not in (None, columns):
+                raise ValueError(f"dataset {dataset.folder} orders its scene facts "
+                                 f"{dataset.affordances}, unlike the training set")
+            self._affordance_columns = columns
 
     def targets(self, batch: dict[str, np.ndarray]) -> dict[str, Any]:
         """Dataset batch -> model inputs and TCP targets (torch tensors)."""
@@ -315,7 +345,7 @@ class TgcpTraining(Trainable):
         if self.history:
             frames = np.concatenate([frames, batch["image_history"]], axis=1)
         b, f, h, w, c = frames.shape
-        return {
+        targets = {
             # [B, F, H, W, 3] -> [B, 3 F, H, W], as the agent stacks its received frames
             "image": torch.from_numpy(frames).permute(0, 1, 4, 2, 3).reshape(b, f * c, h, w),
             "speed": torch.from_numpy(batch["speed"].astype(np.float32)),
@@ -326,6 +356,14 @@ class TgcpTraining(Trainable):
             "future_actions": torch.from_numpy(steer_accel(batch["future_actions"][:, fc_idx])),
             "future_mask": torch.from_numpy(batch["future_mask"][:, fc_idx]),
         }
+        if net.affordances:
+            if self._affordance_columns is None:
+                raise ValueError("agent.net.affordances needs the dataset's scene fact names: "
+                                 "call check(dataset) first")
+            scale = np.array([cfg.affordance_scales[a] for a in net.affordances], np.float32)
+            facts = batch["affordances"][:, self._affordance_columns] / scale
+            targets["affordances"] = torch.from_numpy(facts.astype(np.float32))
+        return targets
 
     def loss(self, model: Any, batch: dict[str, np.ndarray]) -> dict[str, Any]:
         from tocd_bench_plugins.agents._tgcp_model import tgcp_loss
