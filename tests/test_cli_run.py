@@ -226,9 +226,9 @@ def _journaled(folder: Path) -> int:
 
 
 @pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="POSIX signals")
-@pytest.mark.parametrize(("stop", "workers"), [("SIGKILL", 2), ("SIGINT", 1), ("SIGTERM", 2)])
+@pytest.mark.parametrize(("stop", "workers"), [("SIGKILL", 2), ("SIGINT", 1)])
 def test_stopped_run_goes_on_where_it_stopped(tmp_path, stop, workers) -> None:
-    """A run stopped part-way (killed outright, Ctrl-C or SIGTERM) and started again with the same
+    """A run stopped part-way (killed outright, or Ctrl-C) and started again with the same
     command drives only the episodes it had not finished, and writes the record that an
     uninterrupted run writes."""
     import signal
@@ -257,11 +257,10 @@ def test_stopped_run_goes_on_where_it_stopped(tmp_path, stop, workers) -> None:
             job.kill()
     kept = _journaled(stopped)
     assert 10 <= kept < 100
-    if stop != "SIGKILL":  # a record of what was driven, then the usual exit code
-        assert code == {"SIGINT": 130, "SIGTERM": 143}[stop]
+    if stop == "SIGINT":  # Ctrl-C: a record of what was driven, then the usual exit code
+        assert code == 130
         (interim,) = records(stopped)
-        how = {"SIGINT": "Ctrl-C", "SIGTERM": "SIGTERM"}[stop]
-        assert interim["status"] == "failed" and interim["error"] == f"interrupted ({how})"
+        assert interim["status"] == "failed" and interim["error"] == "interrupted (Ctrl-C)"
         assert len(interim["episodes"]) >= 10
     assert main([*argv, f"hydra.run.dir={stopped}"]) == 0
     assert main([*argv, f"hydra.run.dir={tmp_path / 'whole'}"]) == 0

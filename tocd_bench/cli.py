@@ -9,16 +9,12 @@ shows the traceback.
 from __future__ import annotations
 
 import os
-import signal
 import sys
-import threading
-from types import FrameType
 
 import typer
 from typer.exceptions import TyperException
 
 from tocd_bench.commands import calibrate, collect, link, new, plugins, run, table, train
-from tocd_bench.errors import Terminated
 
 app = typer.Typer(
     name="tocd-bench",
@@ -53,28 +49,15 @@ def _show_usage_error(exc: TyperException) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Run the CLI in-process; returns the exit code (tests call this). SIGTERM stops a job
-    as Ctrl-C does (a record of what it drove, exit 143 instead of 130)."""
+    """Run the CLI in-process; returns the exit code (tests call this)."""
     args = list(sys.argv[1:] if argv is None else argv)
     previous = os.environ.get("TOCD_DEBUG")
     if "--debug" in args:
         args.remove("--debug")
         os.environ["TOCD_DEBUG"] = "1"  # read by jobs, which may run in worker processes
-    terminated: list[int] = []
-
-    def terminate(signum: int, frame: FrameType | None) -> None:
-        terminated.append(signum)
-        raise Terminated()
-
-    on_main_thread = threading.current_thread() is threading.main_thread()
-    handler = signal.signal(signal.SIGTERM, terminate) if on_main_thread else None
     try:
-        code = _main(args)
-        # typer answers any KeyboardInterrupt with 130, Ctrl-C's code
-        return 143 if terminated and code == 130 else code
+        return _main(args)
     finally:
-        if on_main_thread:
-            signal.signal(signal.SIGTERM, handler)
         if previous is None:
             os.environ.pop("TOCD_DEBUG", None)
         else:

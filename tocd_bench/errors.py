@@ -3,11 +3,6 @@
 from __future__ import annotations
 
 
-class Terminated(KeyboardInterrupt):
-    """SIGTERM (``kill``, a batch scheduler's stop), taken as Ctrl-C is: the job records what
-    it drove before it goes."""
-
-
 def _own_line(exc: BaseException) -> str:
     msg = getattr(exc, "msg", None)  # OmegaConf errors keep the bare message here
     text = str(msg if isinstance(msg, str) and msg else exc).strip()

@@ -16,7 +16,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from tocd_bench import registry
 from tocd_bench.base import Delay, World
-from tocd_bench.errors import Terminated, one_line
+from tocd_bench.errors import one_line
 from tocd_bench.journal import EpisodeJournal, job_identity
 from tocd_bench.link import DigitalLink, LinkConfig
 from tocd_bench.loop import ClosedLoop
@@ -100,9 +100,8 @@ def run_job(
 
     A failure is recorded (``status: failed`` with a one-line error, and the
     episodes finished so far) rather than raised, so the other points of a sweep
-    run; the CLI reports it. With ``--debug`` it re-raises after recording. Ctrl-C and
-    SIGTERM record the job as failed ("interrupted (Ctrl-C)", "interrupted (SIGTERM)") and
-    go on up.
+    run; the CLI reports it. With ``--debug`` it re-raises after recording. Ctrl-C
+    records the job as failed ("interrupted") and goes on up.
     """
     from hydra.core.hydra_config import HydraConfig
     from hydra.types import RunMode
@@ -123,9 +122,8 @@ def run_job(
     started = time.perf_counter()
     try:
         body(cfg, job)
-    except KeyboardInterrupt as exc:
-        how = "SIGTERM" if isinstance(exc, Terminated) else "Ctrl-C"
-        _write(job, cfg, hydra_cfg, f"interrupted ({how})", started)
+    except KeyboardInterrupt:
+        _write(job, cfg, hydra_cfg, "interrupted (Ctrl-C)", started)
         raise
     except Exception as exc:
         error = one_line(exc)
