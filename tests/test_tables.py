@@ -62,6 +62,19 @@ def test_varying_keys_ignore_paths_progress_and_plugin_names(records):
     assert varying_keys(records) == ["codec", "codec.quality"]
 
 
+def test_a_key_set_to_an_empty_mapping_stays_a_column():
+    runs = [
+        record("raw", None, [s], eval={"seed": 0, "driver": d})
+        for s, d in ((90.0, {}), (80.0, {"name": "tgcp"}))
+    ]
+    keys, rows = build_rows(runs)
+    assert keys == ["eval.driver", "eval.driver.name"]
+    assert [(r["eval.driver"], r["eval.driver.name"]) for r in rows] == [
+        ("{}", None),
+        (None, "tgcp"),
+    ]
+
+
 def test_rows_are_ranked_by_mean_driving_score(records):
     keys, rows = build_rows(records)
     assert keys == ["codec", "codec.quality"]

@@ -42,14 +42,17 @@ class Group:
 
 
 def flatten(tree: Any, prefix: str = "") -> dict[str, Any]:
-    """``{"a": {"b": 1}, "c": [1, 2]}`` -> ``{"a.b": 1, "c": "[1, 2]"}`` (lists as JSON text)."""
-    if isinstance(tree, dict):
+    """``{"a": {"b": 1}, "c": [1, 2], "d": {}}`` -> ``{"a.b": 1, "c": "[1, 2]", "d": "{}"}``.
+
+    Lists and empty dicts become JSON text, so that a key set to ``{}`` stays a column.
+    """
+    if isinstance(tree, dict) and tree:
         flat: dict[str, Any] = {}
         for key, value in tree.items():
             flat.update(flatten(value, f"{prefix}{key}."))
         return flat
-    if isinstance(tree, list | tuple):
-        tree = json.dumps(list(tree), sort_keys=True)
+    if isinstance(tree, dict | list | tuple):
+        tree = json.dumps(tree if isinstance(tree, dict) else list(tree), sort_keys=True)
     return {prefix[:-1]: tree} if prefix else {}
 
 
