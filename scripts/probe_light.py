@@ -90,12 +90,14 @@ def main() -> None:
     ap.add_argument("--stride", type=int, default=16, help="every n-th training slot")
     args = ap.parse_args()
     torch.set_num_threads(2)
+    try:
+        nets = {path: checkpoint.load_model(
+            path, "agent", "tgcp", lambda meta: TgcpNet(TgcpNetConfig(**meta["net"]))).eval()
+            for path in args.checkpoints}
+    except checkpoint.CheckpointError as exc:
+        raise SystemExit(str(exc)) from None
     train, val = Dataset(args.train), Dataset(args.val)
-    for path in args.checkpoints:
-        blob = checkpoint.load(path, "agent", "tgcp")
-        net = TgcpNet(TgcpNetConfig(**blob["meta"]["net"]))
-        net.load_state_dict(blob["state_dict"])
-        net.eval()
+    for path, net in nets.items():
         fit, test = read(net, train, args.stride), read(net, val, 1)
         near = fit["distance"] < NEAR
         score = fit_probe(fit["x"][near], fit["stop"][near])(test["x"])

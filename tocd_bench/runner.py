@@ -101,7 +101,7 @@ def run_job(
     A failure is recorded (``status: failed`` with a one-line error, and the
     episodes finished so far) rather than raised, so the other points of a sweep
     run; the CLI reports it. With ``--debug`` it re-raises after recording. Ctrl-C
-    records the job as failed ("interrupted") and goes on up.
+    records the job as failed ("interrupted (Ctrl-C)") and goes on up.
     """
     from hydra.core.hydra_config import HydraConfig
     from hydra.types import RunMode
