@@ -284,12 +284,18 @@ class TgcpTraining(Trainable):
                              "twice")
         self._affordance_columns: list[int] | None = None  # of the dataset's, set by check
 
-    def select(self, fields: dict[str, np.ndarray], rng: np.random.Generator) -> np.ndarray:
-        """Keep every slot but a ``standstill_keep`` share of those where the car stands
-        (< 0.2 m/s) and the expert plans to stay (< 0.3 m in 2 s): ~39 % of the expert's
-        slots (red lights, queues), which otherwise teach "standing means staying"."""
+    @staticmethod
+    def staying(fields: dict[str, np.ndarray]) -> np.ndarray:
+        """``[n]`` bool: the car stands (< 0.2 m/s) and the expert plans to stay (< 0.3 m in
+        2 s), from the ``speed`` and ``waypoints`` fields."""
         plan_end = fields["waypoints"][:, -1]
-        staying = (fields["speed"] < 0.2) & (np.hypot(plan_end[:, 0], plan_end[:, 1]) < 0.3)
+        return (fields["speed"] < 0.2) & (np.hypot(plan_end[:, 0], plan_end[:, 1]) < 0.3)
+
+    def select(self, fields: dict[str, np.ndarray], rng: np.random.Generator) -> np.ndarray:
+        """Keep every slot but a ``standstill_keep`` share of the :meth:`staying` ones: ~32 %
+        of the expert's slots (red lights, queues), which otherwise teach "standing means
+        staying"."""
+        staying = self.staying(fields)
         return ~staying | (rng.random(len(staying)) < self.cfg.standstill_keep)
 
     def model(self) -> Any:
