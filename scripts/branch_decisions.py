@@ -15,6 +15,7 @@ a red light where the expert brakes, how often each brakes.
 from __future__ import annotations
 
 import argparse
+from dataclasses import replace
 
 import numpy as np
 import torch
@@ -29,7 +30,7 @@ NEAR = 8.0  # [m] a light "at" the car
 
 def decisions(net: TgcpNet, ds: Dataset, cfg: TgcpConfig) -> dict[str, np.ndarray]:
     """Per slot: measured speed, the branches' and the fused decisions, the scene facts."""
-    prep = TgcpTraining(TgcpConfig(net=net.cfg))
+    prep = TgcpTraining(TgcpConfig(net=replace(net.cfg, affordances=())))
     dt = cfg.waypoint_stride * cfg.slot  # [s] between waypoints
     cols: dict[str, list[np.ndarray]] = {}
     with torch.no_grad():
@@ -81,16 +82,21 @@ def main() -> None:
     ap.add_argument("--checkpoint", default=str(SHIPPED))
     args = ap.parse_args()
     torch.set_num_threads(2)
+    strides: dict[str, int] = {}
+
+    def build(meta: dict) -> TgcpNet:
+        strides["waypoint_stride"] = int(meta["waypoint_stride"])
+        return TgcpNet(TgcpNetConfig(**meta["net"]))
+
     try:
-        net = checkpoint.load_model(args.checkpoint, "agent", "tgcp",
-                                    lambda meta: TgcpNet(TgcpNetConfig(**meta["net"]))).eval()
+        net = checkpoint.load_model(args.checkpoint, "agent", "tgcp", build).eval()
     except checkpoint.CheckpointError as exc:
         raise SystemExit(str(exc)) from None
     ds = Dataset(args.dataset)
     if not {"light_distance", "light_stop"} <= set(ds.affordances):
         raise SystemExit(f"{args.dataset} has no light scene facts: collect it again "
                          "(bash scripts/collect_expert_data.sh)")
-    d = decisions(net, ds, TgcpConfig())
+    d = decisions(net, ds, TgcpConfig(**strides))
     red, dist = d["light_stop"] > 0.5, d["light_distance"]
     standing = d["speed"] < 0.2
     print(f"{args.checkpoint} on {len(d['speed'])} slots of {args.dataset}")
