@@ -1,13 +1,11 @@
 """Which TGCP branch stops for a red light: its decisions on the expert's own slots, offline.
 
 Runs a checkpoint on every slot of a dataset (expert states, no closed loop) and applies the
-agent's rules to its outputs: the trajectory branch goes when the waypoints' speed is at
-least ``brake_speed`` and the car is not ``brake_ratio`` times faster; the control branch
-throttles when its Beta mean's acceleration is positive and brakes below -0.05; the fused
-command (``lambda_c``, off a turn, the PI integral at zero) goes when its throttle beats its
-brake. Prints, for standing slots (waiting at a red light within 8 m, driving off), how often
-each goes, and the longest run of fused "go" slots in each red wait; for rolling slots near
-a red light where the expert brakes, how often each brakes.
+agent's own controller and fusion (``TgcpAgent``, default ``lambda_c``, the PI integral at
+zero each slot) to its outputs: whether the trajectory branch, the control branch and the
+fused command throttle or brake. Prints, for standing slots (waiting at a red light within
+8 m, driving off), how often each goes, and the longest run of fused "go" slots in each red
+wait; for rolling slots near a red light where the expert brakes, how often each brakes.
 
     .venv/bin/python scripts/branch_decisions.py data/val [--checkpoint PATH]
 """
@@ -20,7 +18,13 @@ from dataclasses import replace
 import numpy as np
 import torch
 from tocd_bench_plugins.agents._tgcp_model import TgcpNet, TgcpNetConfig, beta_to_action
-from tocd_bench_plugins.agents.tgcp import SHIPPED, TgcpConfig, TgcpTraining
+from tocd_bench_plugins.agents.tgcp import (
+    SHIPPED,
+    TgcpAgent,
+    TgcpConfig,
+    TgcpTraining,
+    control_command,
+)
 
 from tocd_bench import checkpoint
 from tocd_bench.dataset import Dataset
@@ -28,39 +32,35 @@ from tocd_bench.dataset import Dataset
 NEAR = 8.0  # [m] a light "at" the car
 
 
-def decisions(net: TgcpNet, ds: Dataset, cfg: TgcpConfig) -> dict[str, np.ndarray]:
-    """Per slot: measured speed, the branches' and the fused decisions, the scene facts."""
+def decisions(net: TgcpNet, ds: Dataset, agent: TgcpAgent) -> dict[str, np.ndarray]:
+    """Per slot: measured speed, the branches' and the fused decisions, the scene facts.
+    The agent's own controller and fusion decide, each slot from a zero PI integral."""
     prep = TgcpTraining(TgcpConfig(net=replace(net.cfg, affordances=())))
-    dt = cfg.waypoint_stride * cfg.slot  # [s] between waypoints
-    cols: dict[str, list[np.ndarray]] = {}
+    cols: dict[str, list] = {}
     with torch.no_grad():
         for batch in ds.batches(128):
             t = prep.targets(batch)
             out = net(t["image"], t["speed"], t["command"], t["target_point"])
-            wp = out["waypoints"].numpy()
-            path = np.concatenate([np.zeros((len(wp), 1, 2)), wp], 1)
-            accel = beta_to_action(out["alpha"][:, 0], out["beta"][:, 0]).numpy()[:, 1]
+            ctrl = beta_to_action(out["alpha"][:, 0], out["beta"][:, 0]).numpy()
+            for wp, speed, (steer, accel) in zip(out["waypoints"].numpy(), batch["speed"],
+                                                  ctrl, strict=True):
+                agent._integral = 0.0
+                traj = agent._trajectory_command(wp, float(speed))
+                control = control_command(float(steer), float(accel))
+                fused = agent.fuse(traj, control)
+                cols.setdefault("traj_go", []).append(traj.brake == 0.0)
+                cols.setdefault("ctrl_throttle", []).append(control.throttle > 0.0)
+                cols.setdefault("ctrl_brake", []).append(control.brake > 0.0)
+                cols.setdefault("fused_go", []).append(fused.throttle > 0.0)
             facts = batch["affordances"]
             for key, value in (
-                    ("speed", batch["speed"]),
-                    ("desired", np.linalg.norm(np.diff(path, axis=1), axis=2).mean(1) / dt),
-                    ("accel", accel), ("expert_brake", batch["action"][:, 2]),
+                    ("speed", batch["speed"]), ("expert_brake", batch["action"][:, 2]),
                     ("staying", TgcpTraining.staying(batch)),
                     *((n, facts[:, ds.affordances.index(n)])
                       for n in ("light_distance", "light_stop"))):
                 cols.setdefault(key, []).append(np.asarray(value))
-    d = {k: np.concatenate(v) for k, v in cols.items()}
-    speed, desired, accel = d["speed"], d["desired"], d["accel"]
-    d["traj_go"] = (desired >= cfg.brake_speed) & (speed <= cfg.brake_ratio * desired)
-    traj_throttle = np.where(d["traj_go"], np.clip(cfg.speed_kp * (desired - speed), 0.0,
-                                                   cfg.max_throttle), 0.0)
-    ctrl_brake = np.where(accel < -0.05, -accel, 0.0)
-    lam = cfg.lambda_c
-    throttle = lam * np.maximum(accel, 0.0) + (1 - lam) * traj_throttle
-    brake = lam * ctrl_brake + (1 - lam) * (~d["traj_go"])
-    d["fused_go"] = throttle > brake
-    d["ctrl_brake"] = accel < -0.05
-    return d
+    return {k: np.concatenate(v) if isinstance(v[0], np.ndarray) else np.array(v)
+            for k, v in cols.items()}
 
 
 def longest_runs(mask: np.ndarray, within: np.ndarray) -> np.ndarray:
@@ -96,7 +96,9 @@ def main() -> None:
     if not {"light_distance", "light_stop"} <= set(ds.affordances):
         raise SystemExit(f"{args.dataset} has no light scene facts: collect it again "
                          "(bash scripts/collect_expert_data.sh)")
-    d = decisions(net, ds, TgcpConfig(**strides))
+    agent = TgcpAgent(TgcpConfig(checkpoint=args.checkpoint))
+    agent._meta = dict(strides)  # what _load would set; the network runs batched here
+    d = decisions(net, ds, agent)
     red, dist = d["light_stop"] > 0.5, d["light_distance"]
     standing = d["speed"] < 0.2
     print(f"{args.checkpoint} on {len(d['speed'])} slots of {args.dataset}")
@@ -108,7 +110,7 @@ def main() -> None:
                        standing & ~d["staying"] & ~(~red & (dist < NEAR)))):
         print(f"  {name:<42} {int(sel.sum()):6d} slots: trajectory goes "
               f"{d['traj_go'][sel].mean():.3f}, control throttles "
-              f"{(d['accel'][sel] > 0).mean():.3f}, fused goes {d['fused_go'][sel].mean():.3f}")
+              f"{d['ctrl_throttle'][sel].mean():.3f}, fused goes {d['fused_go'][sel].mean():.3f}")
     runs = longest_runs(d["fused_go"], wait)
     print(f"  {len(runs)} red waits; {int((runs > 0).sum())} with a fused go; longest go runs "
           f"[slots]: {sorted(runs.tolist(), reverse=True)[:8]}")

@@ -187,12 +187,20 @@ class TgcpAgent(Agent):
                                   self.cfg.action_estimate).numpy()
         waypoints = out["waypoints"][0].numpy()
         traj = self._trajectory_command(waypoints, float(m.speed))
-        accel = float(ctrl[1])
-        control = BranchCommand(float(ctrl[0]), max(accel, 0.0),
-                                -accel if accel < -0.05 else 0.0)
-        turning = abs(traj.steer) > self.cfg.turning_steer
+        control = control_command(float(ctrl[0]), float(ctrl[1]))
+        action = self.fuse(traj, control)
+        self.last_output = {"waypoints": waypoints, "traj": traj, "ctrl": control,
+                            "turning": self.turning(traj)}
+        return action
+
+    def turning(self, traj: BranchCommand) -> bool:
+        return abs(traj.steer) > self.cfg.turning_steer
+
+    def fuse(self, traj: BranchCommand, control: BranchCommand) -> Action:
+        """The paper's blend of the two branches (``lambda_c`` on the trajectory branch when
+        turning, else on the control branch), then only the larger pedal."""
         lam = self.cfg.lambda_c
-        action = traj.blend(control, lam) if turning else control.blend(traj, lam)
+        action = traj.blend(control, lam) if self.turning(traj) else control.blend(traj, lam)
         # a driver never presses both pedals: the blend of one branch's throttle and the
         # other's brake would cancel out and leave the car standing through a green light
         throttle, brake = action.throttle, action.brake
@@ -200,10 +208,7 @@ class TgcpAgent(Agent):
             throttle, brake = min(throttle, self.cfg.max_throttle), 0.0
         else:
             throttle = 0.0
-        action = Action(steer=action.steer, throttle=throttle, brake=brake)
-        self.last_output = {"waypoints": waypoints, "traj": traj, "ctrl": control,
-                            "turning": turning}
-        return action
+        return Action(steer=action.steer, throttle=throttle, brake=brake)
 
     def _stacked(self, image: np.ndarray) -> np.ndarray:
         """``[H, W, 3 frames]``: ``image`` and the earlier received frames, newest first."""
@@ -239,6 +244,12 @@ class TgcpAgent(Agent):
 
     def trainable(self, peers: dict[str, Plugin]) -> TgcpTraining:
         return TgcpTraining(self.cfg)
+
+
+def control_command(steer: float, accel: float) -> BranchCommand:
+    """The control branch's point estimate (steer, acceleration in [-1, 1]) as pedals:
+    throttle if > 0, brake if < -0.05."""
+    return BranchCommand(steer, max(accel, 0.0), -accel if accel < -0.05 else 0.0)
 
 
 def fold_batch_norm(net: Any) -> Any:
