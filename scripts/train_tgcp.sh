@@ -12,16 +12,22 @@
 # Same commit + seeds give the same expert datasets; training is seeded (float rounding in
 # multi-threaded kernels can still differ across machines, and with it the on-policy sets).
 #   bash scripts/train_tgcp.sh
+# A variant of the recipe: a tag, then overrides added to every train stage. Its stages and
+# on-policy sets go to runs/TAG_* and data/TAG_*, and nothing is installed:
+#   bash scripts/train_tgcp.sh TAG 'agent.net.affordances=[light_stop]' &&
+#     tocd-bench run agent=tgcp agent.checkpoint=runs/TAG_tgcp/model.pt eval.workers=2
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/collect_expert_data.sh
 tb=.venv/bin/tocd-bench
-common=(train.val_data=data/val train.val_batches=60 train.log_every=50)
+tag=${1:+${1}_}
+shift $(($# > 0 ? 1 : 0))
+common=(train.val_data=data/val train.val_batches=60 train.log_every=50 "$@")
 
 dagger() {  # name seed driver-settings
-  [ -f "data/$1/manifest.json" ] ||
+  [ -f "data/$tag$1/manifest.json" ] ||
     $tb collect collect.episodes=50 collect.max_slots=1000 collect.seed="$2" \
-      collect.out="data/$1" "collect.dagger.driver={name:tgcp,$3}" progress=false
+      collect.out="data/$tag$1" "collect.dagger.driver={name:tgcp,$3}" progress=false
 }
 round() {  # name-a seed-a settings-a name-b seed-b settings-b: two collections side by side
   dagger "$1" "$2" "$3" & local a=$!
@@ -30,25 +36,27 @@ round() {  # name-a seed-a settings-a name-b seed-b settings-b: two collections 
   wait $b
 }
 
-[ -f runs/tgcp_bc/model.pt ] ||
+r=runs/$tag d=data/$tag
+[ -f ${r}tgcp_bc/model.pt ] ||
   $tb train agent=tgcp train.data=data/train "${common[@]}" train.epochs=2 \
-    train.val_every=1000 train.out=runs/tgcp_bc
+    train.val_every=1000 train.out=${r}tgcp_bc
 
-round dagger_a 2 "checkpoint:runs/tgcp_bc/model.pt" \
-      dagger_b 3 "checkpoint:runs/tgcp_bc/model.pt,brake_speed:0.2"
-[ -f runs/tgcp_dagger1/model.pt ] ||
-  $tb train agent=tgcp 'train.data=[data/train,data/dagger_a,data/dagger_b]' "${common[@]}" \
-    train.init=runs/tgcp_bc/model.pt train.max_steps=4500 train.lr=2e-4 \
-    train.warmup_steps=100 train.val_every=500 train.out=runs/tgcp_dagger1
+round dagger_a 2 "checkpoint:${r}tgcp_bc/model.pt" \
+      dagger_b 3 "checkpoint:${r}tgcp_bc/model.pt,brake_speed:0.2"
+[ -f ${r}tgcp_dagger1/model.pt ] ||
+  $tb train agent=tgcp "train.data=[data/train,${d}dagger_a,${d}dagger_b]" "${common[@]}" \
+    train.init=${r}tgcp_bc/model.pt train.max_steps=4500 train.lr=2e-4 \
+    train.warmup_steps=100 train.val_every=500 train.out=${r}tgcp_dagger1
 
-round dagger2_a 4 "checkpoint:runs/tgcp_dagger1/model.pt,lambda_c:0.6" \
-      dagger2_b 5 "checkpoint:runs/tgcp_dagger1/model.pt,lambda_c:0.5"
-[ -f runs/tgcp/model.pt ] ||
+round dagger2_a 4 "checkpoint:${r}tgcp_dagger1/model.pt,lambda_c:0.6" \
+      dagger2_b 5 "checkpoint:${r}tgcp_dagger1/model.pt,lambda_c:0.5"
+[ -f ${r}tgcp/model.pt ] ||
   $tb train agent=tgcp \
-    'train.data=[data/train,data/dagger_a,data/dagger_b,data/dagger2_a,data/dagger2_b]' \
-    "${common[@]}" train.init=runs/tgcp_dagger1/model.pt train.max_steps=1000 \
-    train.lr=1e-4 train.warmup_steps=50 train.val_every=500 train.out=runs/tgcp
+    "train.data=[data/train,${d}dagger_a,${d}dagger_b,${d}dagger2_a,${d}dagger2_b]" \
+    "${common[@]}" train.init=${r}tgcp_dagger1/model.pt train.max_steps=1000 \
+    train.lr=1e-4 train.warmup_steps=50 train.val_every=500 train.out=${r}tgcp
 
+[ -n "$tag" ] && exit 0
 .venv/bin/python scripts/install_checkpoint.py runs/tgcp plugins/agents/checkpoints/tgcp.pt \
   scripts/train_tgcp.sh
 cp runs/tgcp/curves.png docs/learning/tgcp_curves.png

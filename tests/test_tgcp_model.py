@@ -126,6 +126,37 @@ def test_affordance_head_predicts_the_named_facts_and_trains_the_encoder():
         tgcp_loss(plain, targets)
 
 
+def test_affordance_inputs_condition_both_decoders_on_the_detached_facts():
+    """With ``affordance_inputs`` the head's facts feed both decoders: other facts give other
+    waypoints and actions, and neither branch's loss trains the head through them."""
+    facts = ("light_stop", "lead_gap")
+    cfg = TgcpNetConfig(**{**SMALL.__dict__, "affordances": facts, "affordance_inputs": True})
+    torch.manual_seed(0)
+    net = TgcpNet(cfg)
+    inputs = _inputs(cfg, 3)
+    out = net(*inputs)
+    terms = tgcp_loss(out, _targets(cfg, 3))
+    net.zero_grad()
+    (terms["wp"] + terms["ctrl"] + terms["ctrl_future"]).backward()
+    head = [p.grad for p in net.affordance_head.parameters()]
+    assert all(g is None or not g.any() for g in head)
+    assert net.decoder_traj.weight_ih.grad[:, -len(facts):].abs().sum() > 0
+    assert net.decoder_ctrl.weight_ih.grad[:, -len(facts):].abs().sum() > 0
+    with torch.no_grad():
+        net.affordance_head[-1].bias += 1.0
+        moved = net(*inputs)
+    assert not torch.allclose(moved["waypoints"], out["waypoints"])
+    assert not torch.allclose(moved["alpha"][:, 1:], out["alpha"][:, 1:])
+
+    plain = TgcpNet(TgcpNetConfig(**{**SMALL.__dict__, "affordances": facts}))
+    with torch.no_grad():
+        before = plain(*inputs)["waypoints"]
+        plain.affordance_head[-1].bias += 1.0
+        assert torch.equal(plain(*inputs)["waypoints"], before)
+    with pytest.raises(ValueError, match="affordance_inputs needs a head"):
+        TgcpNet(TgcpNetConfig(**{**SMALL.__dict__, "affordance_inputs": True}))
+
+
 def test_masked_future_steps_do_not_count():
     torch.manual_seed(0)
     out = TgcpNet(SMALL)(*_inputs(SMALL, 2))

@@ -258,8 +258,9 @@ def test_train_init_and_resume_errors_are_one_line(sandbox, capsys, data, traine
 def test_scene_fact_head_trains_on_the_experts_facts_and_its_checkpoint_drives(
         sandbox, capsys, data, tmp_path) -> None:
     """agent.net.affordances adds a head trained on the dataset's scene facts (scaled by
-    agent.affordance_scales); its checkpoint records the names and scales and drives."""
-    facts = ["agent.net.affordances=[light_stop,lead_gap]"]
+    agent.affordance_scales), here also fed to the decoders (agent.net.affordance_inputs);
+    its checkpoint records the names, scales and inputs, and drives."""
+    facts = ["agent.net.affordances=[light_stop,lead_gap]", "agent.net.affordance_inputs=true"]
     out = tmp_path / "out"
     assert main(["train", *NET, *FAST, *facts, f"train.data={data.train}",
                  f"train.val_data={data.val}", "train.batch_size=8", "train.max_steps=6",
@@ -271,6 +272,7 @@ def test_scene_fact_head_trains_on_the_experts_facts_and_its_checkpoint_drives(
     meta = checkpoint.load(out / training.MODEL, "agent", "tgcp")["meta"]
     assert meta["net"]["affordances"] == ["light_stop", "lead_gap"]
     assert meta["affordance_scales"] == {"light_stop": 1.0, "lead_gap": 50.0}
+    assert meta["net"]["affordance_inputs"] is True
 
     cfg = TgcpConfig(net=replace(SMALL, affordances=("light_stop", "lead_gap")))
     trainable = TgcpTraining(cfg)
@@ -291,6 +293,7 @@ def test_scene_fact_head_trains_on_the_experts_facts_and_its_checkpoint_drives(
                                              "a scale"),
         (["agent.net.affordances=[colour]", "+agent.affordance_scales.colour=1.0"],
          f"dataset {data.train} has no scene facts ['colour']"),
+        (["agent.net.affordance_inputs=true"], "affordance_inputs needs a head"),
     ]
     for i, (argv, message) in enumerate(cases):
         err = one_line_error(capsys, ["train", *ok, *argv, f"hydra.run.dir={tmp_path}/e{i}"])

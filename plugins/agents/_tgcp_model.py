@@ -64,6 +64,11 @@ class TgcpNetConfig:
         whether the expert stops there); empty: no head. The head is trained only (its output
         drives nothing): it makes the features carry what the actions depend on, as TCP's
         speed head does.
+    affordance_inputs : bool
+        Feed the head's predictions (detached: the head learns only from its own loss) to
+        both decoders at every step, beside their inputs, so that the waypoints and actions
+        are decided on the facts the network names, as conditional affordance learning
+        (Sauer et al. 2018) drives on its affordances. Needs ``affordances``.
     """
 
     image_height: int = 96
@@ -82,6 +87,7 @@ class TgcpNetConfig:
     speed_scale: float = 10.0  # [m/s]
     target_scale: float = 20.0  # [m]
     affordances: tuple[str, ...] = ()
+    affordance_inputs: bool = False
 
     def feature_size(self) -> tuple[int, int]:
         """Height and width of the encoder's final feature map [cells]."""
@@ -100,6 +106,8 @@ class TgcpNetConfig:
         if min(h, w) < self.min_feature_size:
             raise ValueError(f"image {self.image_height}x{self.image_width} is too small for the "
                              f"encoder: feature map {h}x{w} < {self.min_feature_size} cells")
+        if self.affordance_inputs and not self.affordances:
+            raise ValueError("affordance_inputs needs a head: name the facts in affordances")
         if self.frames < 1 or self.frame_stride < 1:
             raise ValueError(f"frames ({self.frames}) and frame_stride ({self.frame_stride}) "
                              "must be >= 1")
@@ -226,6 +234,7 @@ class TgcpNet(nn.Module):
         h, w = cfg.feature_size()
         d, m, k = cfg.feature_dim, cfg.measurement_dim, cfg.head_dim
         n_beta = 2 * N_ACTIONS
+        n_facts = len(cfg.affordances) if cfg.affordance_inputs else 0
 
         self.encoder = ImageEncoder(cfg)
         self.measurements = _mlp(1 + N_COMMANDS + 2, m, m)
@@ -236,8 +245,8 @@ class TgcpNet(nn.Module):
             nn.Linear(cfg.spatial_channels * h * w, c), nn.ReLU(inplace=True))
         self.join_traj = nn.Sequential(_mlp(c + m, d, d), nn.ReLU(inplace=True))
         self.value_traj = _mlp(d, k, 1)
-        # input: current waypoint and target point, both scaled by target_scale
-        self.decoder_traj = nn.GRUCell(2 + 2, d)
+        # input: current waypoint and target point, both scaled by target_scale (+ the facts)
+        self.decoder_traj = nn.GRUCell(2 + 2 + n_facts, d)
         self.output_traj = _mlp(d, k, 2)
 
         self.init_att = SpatialAttention(m, k, h * w)
@@ -245,7 +254,8 @@ class TgcpNet(nn.Module):
         self.value_ctrl = _mlp(d, k, 1)
         self.policy_head = _mlp(d, k, n_beta)
         # input: previous control feature and its Beta parameters (TCP feeds mu and sigma)
-        self.decoder_ctrl = nn.GRUCell(d + n_beta, d)
+        # (+ the facts)
+        self.decoder_ctrl = nn.GRUCell(d + n_beta + n_facts, d)
         self.wp_att = SpatialAttention(2 * d, k, h * w)
         self.merge = _mlp(d + c, d, d)
         self.output_ctrl = _mlp(d, d, d)
@@ -275,26 +285,29 @@ class TgcpNet(nn.Module):
         j_traj = self.join_traj(torch.cat([self.spatial(fmap), meas], 1))
         out["traj_feature"] = j_traj
         out["value_traj"] = self.value_traj(j_traj).squeeze(1)
+        feat = self.join_ctrl(torch.cat([self.init_att(meas, fmap), meas], 1))
+        facts = j_traj[:, :0]  # [B, 0]: no fact inputs
+        if self.affordance_head is not None:
+            out["affordances"] = self.affordance_head(torch.cat([j_traj, feat], 1))
+            if cfg.affordance_inputs:
+                facts = out["affordances"].detach()
         wp = torch.zeros_like(tp)
         hid = j_traj
         waypoints, traj_hidden = [], []
         for _ in range(cfg.n_waypoints):
-            hid = self.decoder_traj(torch.cat([wp / cfg.target_scale, tp], 1), hid)
+            hid = self.decoder_traj(torch.cat([wp / cfg.target_scale, tp, facts], 1), hid)
             wp = wp + self.output_traj(hid)
             waypoints.append(wp)
             traj_hidden.append(hid)
         out["waypoints"] = torch.stack(waypoints, 1)
         out["traj_hidden"] = torch.stack(traj_hidden, 1)
 
-        feat = self.join_ctrl(torch.cat([self.init_att(meas, fmap), meas], 1))
-        if self.affordance_head is not None:
-            out["affordances"] = self.affordance_head(torch.cat([j_traj, feat], 1))
         out["value_ctrl"] = self.value_ctrl(feat).squeeze(1)
         params = self.policy_head(feat)
         features, all_params = [feat], [params]
         hid = torch.zeros_like(feat)
         for i in range(cfg.n_future_ctrl):
-            hid = self.decoder_ctrl(torch.cat([feat, _beta_params(params)], 1), hid)
+            hid = self.decoder_ctrl(torch.cat([feat, _beta_params(params), facts], 1), hid)
             attended = self.wp_att(torch.cat([hid, traj_hidden[i]], 1), fmap)
             feat = feat + self.output_ctrl(self.merge(torch.cat([hid, attended], 1)))
             params = self.policy_head(feat)

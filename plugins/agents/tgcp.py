@@ -106,6 +106,8 @@ def _meta(cfg: TgcpConfig) -> dict[str, Any]:
         meta["affordance_scales"] = {a: cfg.affordance_scales[a] for a in cfg.net.affordances}
     else:
         del net["affordances"]  # as frames: checkpoints without the head predate it
+    if not cfg.net.affordance_inputs:
+        del net["affordance_inputs"]  # the same
     return meta
 
 
