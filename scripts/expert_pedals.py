@@ -16,9 +16,10 @@ import argparse
 
 import numpy as np
 
-from tocd_bench.dataset import Dataset
+from tocd_bench.dataset import Dataset, DatasetError
 
-FIELDS = ("speed", "action", "affordances")
+FIELDS = ("speed", "action")
+FACTS = ("light_distance", "light_stop", "lead_gap")
 LEVELS = (0.0, 1e-6, 0.2, 0.4, 0.6, 0.79, 0.81, 0.99, 1.01)  # pedal histogram edges
 LEVEL_NAMES = ("0", "(0, 0.2)", "[0.2, 0.4)", "[0.4, 0.6)", "[0.6, 0.79)", "0.8", "[0.81, 0.99)",
                "1")
@@ -31,15 +32,10 @@ def main() -> None:
     parser.add_argument("--every", type=int, default=1, help="read every n-th shard")
     parser.add_argument("--rolling", type=float, default=1.0, help="[m/s] 'rolling' speed")
     args = parser.parse_args()
-    ds = Dataset(args.dataset)
-    missing = [f for f in ("light_distance", "light_stop", "lead_gap") if f not in ds.affordances]
-    if missing:
-        raise SystemExit(f"{args.dataset} has no scene facts {missing}: collect it again with "
-                         "the expert labelling")
-    shards = [ds.read_fields(i, FIELDS) for i in range(0, len(ds.paths), args.every)]
-    fields = {k: np.concatenate([s[k] for s in shards]) for k in FIELDS}
-    facts = {name: fields["affordances"][:, ds.affordances.index(name)]
-             for name in ("light_distance", "light_stop", "lead_gap")}
+    try:
+        fields = Dataset(args.dataset).read_facts(FIELDS, FACTS, args.every)
+    except DatasetError as exc:
+        raise SystemExit(str(exc)) from None
     throttle, brake = fields["action"][:, 1], fields["action"][:, 2]
     rolling = fields["speed"] > args.rolling
     print(f"{len(throttle)} slots, {int(rolling.sum())} rolling (> {args.rolling:g} m/s)")
@@ -50,9 +46,9 @@ def main() -> None:
         print(f"{label:<14} {t:>9.3f} {b:>9.3f}")
     print(f"\n{'rolling towards':<32} {'n':>6} {'brakes':>7} {'throttles':>9} {'coasts':>7} "
           f"{'mean brake':>10}")
-    for name, dist, cond in (("a red light, stop line", facts["light_distance"],
-                              facts["light_stop"] > 0.5),
-                             ("a vehicle, gap", facts["lead_gap"], np.ones_like(rolling))):
+    for name, dist, cond in (("a red light, stop line", fields["light_distance"],
+                              fields["light_stop"] > 0.5),
+                             ("a vehicle, gap", fields["lead_gap"], np.ones_like(rolling))):
         for lo, hi in BANDS:
             sel = rolling & cond & (dist >= lo) & (dist < hi)
             if not sel.any():

@@ -18,9 +18,10 @@ import argparse
 import numpy as np
 from tocd_bench_plugins.agents.tgcp import TgcpTraining
 
-from tocd_bench.dataset import Dataset
+from tocd_bench.dataset import Dataset, DatasetError
 
-FIELDS = ("speed", "waypoints", "affordances")
+FIELDS = ("speed", "waypoints")
+FACTS = ("light_distance", "light_stop", "lead_gap")
 
 
 def main() -> None:
@@ -28,21 +29,16 @@ def main() -> None:
     parser.add_argument("dataset")
     parser.add_argument("--near", type=float, default=8.0, help="[m] 'in view' distance")
     args = parser.parse_args()
-    ds = Dataset(args.dataset)
-    missing = [f for f in ("light_distance", "light_stop", "lead_gap") if f not in ds.affordances]
-    if missing:
-        raise SystemExit(f"{args.dataset} has no scene facts {missing}: collect it again with "
-                         "the expert labelling")
-    shards = [ds.read_fields(i, FIELDS) for i in range(len(ds.paths))]
-    fields = {k: np.concatenate([s[k] for s in shards]) for k in FIELDS}
-    facts = {name: fields["affordances"][:, ds.affordances.index(name)]
-             for name in ("light_distance", "light_stop", "lead_gap")}
+    try:
+        fields = Dataset(args.dataset).read_facts(FIELDS, FACTS)
+    except DatasetError as exc:
+        raise SystemExit(str(exc)) from None
     standing = fields["speed"] < 0.2
     staying = TgcpTraining.staying(fields)
     leaving = standing & ~staying
-    red = facts["light_stop"] > 0.5
-    light_near = facts["light_distance"] < args.near
-    lead_near = facts["lead_gap"] < args.near
+    red = fields["light_stop"] > 0.5
+    light_near = fields["light_distance"] < args.near
+    lead_near = fields["lead_gap"] < args.near
     print(f"{len(staying)} slots: standing {standing.mean():.3f}, staying {staying.mean():.3f}, "
           f"standing and driving off {leaving.mean():.3f}")
     for name, sel in (("staying", staying), ("driving off", leaving)):
@@ -60,7 +56,7 @@ def main() -> None:
     print()
     for name, sel in (("staying", staying), ("driving off", leaving)):
         sel = sel & red & light_near
-        q = np.percentile(facts["light_distance"][sel], [5, 50, 95]) if sel.any() else [np.nan] * 3
+        q = np.percentile(fields["light_distance"][sel], [5, 50, 95]) if sel.any() else [np.nan] * 3
         print(f"{name} at a red light within {args.near:g} m: {int(sel.sum())} slots, "
               f"stop line at {q[0]:.2f} / {q[1]:.2f} / {q[2]:.2f} m (5 / 50 / 95 %)")
 

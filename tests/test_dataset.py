@@ -81,9 +81,13 @@ def test_the_expert_scene_facts_are_recorded_with_their_names(tiny) -> None:
     ds = Dataset(tiny)
     assert ds.affordances == list(AFFORDANCES)
     horizon = ExpertConfig(name="expert").horizon
-    facts = {k: np.concatenate([ds.load_shard(i)["affordances"][:, j]
-                                for i in range(len(ds.shards))])
-             for j, k in enumerate(AFFORDANCES)}
+    facts = ds.read_facts(["speed"], AFFORDANCES)
+    shards = [ds.load_shard(i) for i in range(len(ds.shards))]
+    np.testing.assert_array_equal(np.stack([facts[k] for k in AFFORDANCES], 1),
+                                  np.concatenate([s["affordances"] for s in shards]))
+    assert len(facts["speed"]) == len(ds)
+    first = ds.read_facts(["speed"], ["light_stop"], every=len(ds.shards))
+    np.testing.assert_array_equal(first["light_stop"], shards[0]["affordances"][:, 1])
     assert set(np.unique(facts["light_stop"])) <= {0.0, 1.0}
     assert facts["light_distance"].min() >= -1.0 and facts["light_distance"].max() <= horizon
     assert facts["lead_gap"].max() <= horizon and facts["lead_speed"].min() >= 0.0
@@ -103,6 +107,8 @@ def test_a_set_without_scene_facts_mixes_with_one_that_has_them(tiny, tmp_path) 
                     [sample["image"]])
     old.finish({}, {})
     assert Dataset(tmp_path / "old").affordances == []
+    with pytest.raises(DatasetError, match=r"has no scene facts \['light_stop'\]: collect"):
+        Dataset(tmp_path / "old").read_facts(["speed"], ["light_stop"])
     both = open_datasets([tiny, tmp_path / "old"])
     assert both.affordances == [] and "affordances" not in both.fields
     assert len(list(both.samples())) == len(ds) + 1

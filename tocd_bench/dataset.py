@@ -419,6 +419,27 @@ class Dataset:
         except (ValueError, OSError, KeyError, zipfile.BadZipFile) as exc:
             raise DatasetError(f"shard {f}: unreadable ({exc})") from exc
 
+    def read_facts(self, names: Sequence[str], facts: Sequence[str],
+                   every: int = 1) -> dict[str, np.ndarray]:
+        """Per-slot arrays ``names`` and the named scene facts of every ``every``-th shard,
+        concatenated over slots, without frames (for statistics over a whole set).
+
+        Output
+        ------
+        : dict of ``[N, ...]`` arrays: each field of ``names``, and each fact of ``facts`` as
+          its ``[N]`` column of ``affordances``.
+        """
+        missing = [f for f in facts if f not in self.affordances]
+        if missing:
+            raise DatasetError(f"dataset {self.folder} has no scene facts {missing}: collect it "
+                               "again with the expert labelling")
+        read = list(dict.fromkeys([*names, "affordances"] if facts else names))
+        shards = [self.read_fields(i, read) for i in range(0, len(self.paths), every)]
+        out = {k: np.concatenate([s[k] for s in shards]) for k in read}
+        for f in facts:
+            out[f] = out["affordances"][:, self.affordances.index(f)]
+        return out
+
     def samples(self, shuffle: bool = False, seed: int = 0, mix: int = 4,
                 skip: int = 0, selection: Sequence[np.ndarray] | None = None,
                 history: Sequence[int] = ()) -> Iterator[dict]:
