@@ -35,7 +35,8 @@ NEAR = 8.0  # [m] a light "at" the car
 def decisions(net: TgcpNet, ds: Dataset, agent: TgcpAgent) -> dict[str, np.ndarray]:
     """Per slot: measured speed, the branches' and the fused decisions, the scene facts.
     The agent's own controller and fusion decide, each slot from a zero PI integral."""
-    prep = TgcpTraining(TgcpConfig(net=replace(net.cfg, affordances=())))
+    prep = TgcpTraining(TgcpConfig(net=replace(net.cfg, affordances=(),
+                                                 affordance_inputs=False)))
     cols: dict[str, list] = {}
     with torch.no_grad():
         for batch in ds.batches(128):

@@ -286,16 +286,16 @@ class TgcpNet(nn.Module):
         out["traj_feature"] = j_traj
         out["value_traj"] = self.value_traj(j_traj).squeeze(1)
         feat = self.join_ctrl(torch.cat([self.init_att(meas, fmap), meas], 1))
-        facts = j_traj[:, :0]  # [B, 0]: no fact inputs
+        facts: list[torch.Tensor] = []  # extra decoder inputs; none keeps the hot path as it was
         if self.affordance_head is not None:
             out["affordances"] = self.affordance_head(torch.cat([j_traj, feat], 1))
             if cfg.affordance_inputs:
-                facts = out["affordances"].detach()
+                facts.append(out["affordances"].detach())
         wp = torch.zeros_like(tp)
         hid = j_traj
         waypoints, traj_hidden = [], []
         for _ in range(cfg.n_waypoints):
-            hid = self.decoder_traj(torch.cat([wp / cfg.target_scale, tp, facts], 1), hid)
+            hid = self.decoder_traj(torch.cat([wp / cfg.target_scale, tp, *facts], 1), hid)
             wp = wp + self.output_traj(hid)
             waypoints.append(wp)
             traj_hidden.append(hid)
@@ -307,7 +307,7 @@ class TgcpNet(nn.Module):
         features, all_params = [feat], [params]
         hid = torch.zeros_like(feat)
         for i in range(cfg.n_future_ctrl):
-            hid = self.decoder_ctrl(torch.cat([feat, _beta_params(params), facts], 1), hid)
+            hid = self.decoder_ctrl(torch.cat([feat, _beta_params(params), *facts], 1), hid)
             attended = self.wp_att(torch.cat([hid, traj_hidden[i]], 1), fmap)
             feat = feat + self.output_ctrl(self.merge(torch.cat([hid, attended], 1)))
             params = self.policy_head(feat)
