@@ -5,8 +5,8 @@
 copies RUN_DIR/model.pt to DEST.pt and writes DEST.json: the training recipe plus the
 content hash, counts, command and config of the collected datasets it used (data/train,
 data/val, and each part of a union such as data/train + data/dagger_a), the recipe of the
-model it was fine-tuned from (``train.init``, nested the same way), and the script that
-reproduces it all.
+model it was fine-tuned from (``train.init``, nested the same way, or the ``.json`` beside an
+installed one), and the script that reproduces it all.
 """
 
 from __future__ import annotations
@@ -34,9 +34,13 @@ def with_datasets(recipe: dict[str, Any]) -> dict[str, Any]:
                                    "recipe": m["recipe"], "collect": m["config"]["collect"]}
     init = recipe.get("init")
     if init:
-        kind = recipe["train_config"]["target"]
-        blob = checkpoint.load(init["path"], kind, recipe["config"][kind]["name"])
-        init["recipe"] = with_datasets(dict(blob["recipe"]))
+        installed = Path(init["path"]).with_suffix(".json")
+        if installed.is_file():  # an installed checkpoint: its recipe is complete already
+            init["recipe"] = json.loads(installed.read_text())
+        else:
+            kind = recipe["train_config"]["target"]
+            blob = checkpoint.load(init["path"], kind, recipe["config"][kind]["name"])
+            init["recipe"] = with_datasets(dict(blob["recipe"]))
     return recipe
 
 

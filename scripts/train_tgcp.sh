@@ -7,7 +7,10 @@
 #      fine-tuned on the expert and on-policy sets together: runs/tgcp_dagger1 (4500 steps,
 #      ~13 min);
 #   4. DAgger round 2: the same with the round-1 model driving: runs/tgcp (1000 steps, ~3 min);
-#   5. install the weights and their recipe (each stage's datasets, by content hash).
+#   5. the guard's scene-fact head: the round-2 model drives (two more on-policy sets), and a
+#      head on its frozen encoder map learns the expert's light and lead facts:
+#      runs/tgcp_guard (2000 steps of 64, ~7 min; no other weight changes);
+#   6. install the weights and their recipe (each stage's datasets, by content hash).
 # The drivers of each round differ in one controller setting, for a wider spread of states.
 # Same commit + seeds give the same expert datasets; training is seeded (float rounding in
 # multi-threaded kernels can still differ across machines, and with it the on-policy sets).
@@ -56,7 +59,17 @@ round dagger2_a 4 "checkpoint:${r}tgcp_dagger1/model.pt,lambda_c:0.6" \
     "${common[@]}" train.init=${r}tgcp_dagger1/model.pt train.max_steps=1000 \
     train.lr=1e-4 train.warmup_steps=50 train.val_every=500 train.out=${r}tgcp
 
+round guard_a 6 "checkpoint:${r}tgcp/model.pt" \
+      guard_b 7 "checkpoint:${r}tgcp/model.pt,brake_speed:0.2"
+[ -f ${r}tgcp_guard/model.pt ] ||
+  $tb train agent=tgcp "train.data=[data/train,${d}guard_a,${d}guard_b]" "${common[@]}" \
+    train.init=${r}tgcp/model.pt agent.train_head_only=true agent.standstill_keep=1 \
+    'agent.net.affordances=[light_distance,light_stop,lead_gap]' \
+    agent.net.affordance_source=map agent.affordance_scales.light_distance=30 \
+    agent.affordance_scales.lead_gap=10 train.batch_size=64 train.max_steps=2000 \
+    train.lr=1e-3 train.warmup_steps=50 train.val_every=500 train.out=${r}tgcp_guard
 [ -n "$tag" ] && exit 0
-.venv/bin/python scripts/install_checkpoint.py runs/tgcp plugins/agents/checkpoints/tgcp.pt \
-  scripts/train_tgcp.sh
+.venv/bin/python scripts/install_checkpoint.py runs/tgcp_guard \
+  plugins/agents/checkpoints/tgcp.pt scripts/train_tgcp.sh
 cp runs/tgcp/curves.png docs/learning/tgcp_curves.png
+cp runs/tgcp_guard/curves.png docs/learning/tgcp_guard_curves.png

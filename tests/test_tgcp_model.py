@@ -126,6 +126,40 @@ def test_affordance_head_predicts_the_named_facts_and_trains_the_encoder():
         tgcp_loss(plain, targets)
 
 
+def test_map_head_reads_the_encoder_map_and_a_frozen_trunk_keeps_every_weight():
+    """``affordance_source=map`` puts the head on the encoder's map, not on the joint
+    features; after ``freeze_trunk`` a training step changes the head only (BatchNorm
+    statistics too), and train() leaves the trunk in eval mode."""
+    cfg = TgcpNetConfig(**{**SMALL.__dict__, "affordances": ("light_stop",),
+                           "affordance_source": "map"})
+    torch.manual_seed(0)
+    net = TgcpNet(cfg)
+    assert isinstance(net.affordance_head[0], torch.nn.Conv2d)
+    inputs = _inputs(cfg, 4)
+    fmap, _ = net.encoder(inputs[0].float() / 255.0)
+    out = net(*inputs)
+    assert torch.allclose(out["affordances"], net.affordance_head(fmap))
+    # the joint features do not reach it: another command changes them, not the facts
+    other = net(inputs[0], inputs[1], inputs[2] % 4 + 1, inputs[3])
+    assert not torch.allclose(other["traj_feature"], out["traj_feature"])
+    assert torch.allclose(other["affordances"], out["affordances"])
+
+    before = {k: v.clone() for k, v in net.state_dict().items()}
+    net.freeze_trunk()
+    net.train()
+    assert not net.encoder.training and net.affordance_head.training
+    opt = torch.optim.SGD([p for p in net.parameters() if p.requires_grad], lr=0.1)
+    terms = tgcp_loss(net(*inputs), dict(_targets(cfg, 4), affordances=torch.ones(4, 1)))
+    terms["total"].backward()
+    opt.step()
+    changed = {k for k, v in net.state_dict().items() if not torch.equal(v, before[k])}
+    assert changed and all(k.startswith("affordance_head.") for k in changed)
+    with pytest.raises(ValueError, match="freeze_trunk needs an affordance head"):
+        TgcpNet(SMALL).freeze_trunk()
+    with pytest.raises(ValueError, match="affordance_source must be features or map"):
+        TgcpNet(TgcpNetConfig(**{**SMALL.__dict__, "affordance_source": "pixels"}))
+
+
 def test_affordance_inputs_condition_both_decoders_on_the_detached_facts():
     """With ``affordance_inputs`` the head's facts feed both decoders: other facts give other
     waypoints and actions, and neither branch's loss trains the head through them."""

@@ -300,6 +300,66 @@ def test_scene_fact_head_trains_on_the_experts_facts_and_its_checkpoint_drives(
         assert message in err, (argv, err)
 
 
+def test_a_head_trained_alone_on_a_frozen_checkpoint_guards_its_driving(
+        sandbox, capsys, data, trained, tmp_path) -> None:
+    """agent.train_head_only trains a scene-fact head on train.init's weights, which lack
+    it and stay as they were; the checkpoint then drives with the light guard on."""
+    head = ["agent.train_head_only=true", "agent.net.affordances=[light_distance,light_stop]",
+            "agent.net.affordance_source=map", "agent.affordance_scales.light_distance=30"]
+    out = tmp_path / "out"
+    assert main(["train", *NET, *FAST, *head, f"train.data={data.train}",
+                 f"train.init={trained.model}", "train.batch_size=8", "train.max_steps=8",
+                 "train.lr=3e-3", "train.log_every=4", f"train.out={out}",
+                 f"hydra.run.dir={tmp_path / 'job'}"]) == 0
+    start, got = _state(trained.model), _state(out / training.MODEL)
+    assert all(torch.equal(start[k], got[k]) for k in start)
+    assert {k for k in got if k not in start} == {k for k in got
+                                                  if k.startswith("affordance_head.")}
+    losses = [float(r["affordance"]) for r in _rows(out) if r["split"] == "train"]
+    assert losses[-1] < losses[0]
+    meta = checkpoint.load(out / training.MODEL, "agent", "tgcp")["meta"]
+    assert meta["net"]["affordance_source"] == "map"
+    assert meta["affordance_scales"] == {"light_distance": 30.0, "light_stop": 1.0}
+
+    agent = TgcpAgent(TgcpConfig(checkpoint=str(out / training.MODEL)))
+    agent.act(_obs(np.random.default_rng(0), 2.0, 4))
+    facts = agent.last_output["facts"]
+    assert set(facts) == {"light_stop", "light_distance"}  # the guard is on by default
+    assert all(np.isfinite(v) for v in facts.values())
+    assert main([*RUN, *CAMERA, f"agent.checkpoint={out / training.MODEL}",
+                 f"hydra.run.dir={tmp_path / 'drive'}"]) == 0
+
+    cases = [
+        ([*RUN, *CAMERA, f"agent.checkpoint={trained.model}", "agent.guard_light=true"],
+         f"checkpoint {trained.model} has no scene-fact head predicting "
+         "['light_stop', 'light_distance']"),
+        ([*RUN, *CAMERA, f"agent.checkpoint={out / training.MODEL}", "agent.guard_decel=0"],
+         "agent.guard_decel must be > 0"),
+        (["train", *NET, *FAST, "agent.train_head_only=true", f"train.data={data.train}",
+          f"train.init={trained.model}", "train.max_steps=1"],
+         "agent.train_head_only trains a scene-fact head"),
+        (["train", *NET, *FAST, *head, f"train.data={data.train}",
+          f"train.init={out / training.MODEL}", "train.max_steps=1"],
+         f"checkpoint {out / training.MODEL} was made with net="),
+    ]
+    for i, (argv, message) in enumerate(cases):
+        err = one_line_error(capsys, [*argv, f"hydra.run.dir={tmp_path}/e{i}"])
+        assert message in err, (argv, err)
+
+
+@pytest.mark.parametrize(("stop", "distance", "speed", "brakes"), [
+    (0.9, 2.0, 0.0, True),    # waiting at the line
+    (0.1, 2.0, 0.0, False),   # it turned green
+    (0.9, 12.0, 6.0, False),  # reach 3 + 36 / 6 = 9 m at 6 m/s
+    (0.9, 8.0, 6.0, True),
+    (0.9, 8.0, 2.0, False),   # reach 3.7 m at 2 m/s
+])
+def test_guard_brakes_for_a_stop_line_in_reach(stop, distance, speed, brakes) -> None:
+    """light_stop > 0.5 and the line within 3 m + v^2 / (2 * 3 m/s^2)."""
+    facts = {"light_stop": stop, "light_distance": distance}
+    assert _agent().guard_brakes(facts, speed) is brakes
+
+
 def test_fine_tuning_on_a_union_of_datasets(data, trained, tmp_path) -> None:
     """train.init starts from the weights (step 0 loss as the trained model's, not a fresh
     one's); a list train.data trains on every part, recorded with their hashes."""
@@ -554,8 +614,16 @@ def test_shipped_checkpoint_loads_with_its_recipe() -> None:
     assert beside.is_file(), f"no recipe beside {SHIPPED}"
     shipped_recipe = json.loads(beside.read_text())
     assert shipped_recipe["script"] == "scripts/train_tgcp.sh"
-    # the default training config accepts it as `train.init` (same meta)
-    blob = checkpoint.load(SHIPPED, "agent", "tgcp", TgcpTraining(TgcpConfig()).meta())
+    # its guard head on the frozen trunk of the last DAgger round: the trunk is what the
+    # default training config makes (same meta without the head), the light guard is on
+    assert set(agent._guard) == {"light_stop", "light_distance"}
+    assert shipped_recipe["config"]["agent"]["train_head_only"] is True
+    scales = checkpoint.load(SHIPPED, "agent", "tgcp")["meta"]["affordance_scales"]
+    guarded = TgcpConfig(net=cfg, affordance_scales={**TgcpConfig().affordance_scales, **scales})
+    blob = checkpoint.load(SHIPPED, "agent", "tgcp", TgcpTraining(guarded).meta())
+    trunk = TgcpTraining(TgcpConfig()).meta()["net"]
+    assert all(checkpoint.plain(blob["meta"]["net"][k]) == checkpoint.plain(v)
+               for k, v in trunk.items())
     assert shipped_recipe["dataset"] == blob["recipe"]["dataset"]
     # the chain: each stage's datasets by hash, and the stage it was fine-tuned from
     stage = shipped_recipe

@@ -88,6 +88,13 @@ class Trainable(abc.ABC):
         """Scalar loss tensors for a batch of :meth:`Dataset.batches`; ``total`` is
         minimised, the other terms are logged."""
 
+    def init_weights(self, model: torch.nn.Module, path: Path) -> None:
+        """Load the weights of ``train.init`` into ``model``: by default a checkpoint of the
+        same plugin and meta, every weight (a trainable that adds a part overrides this)."""
+        blob = checkpoint.load(path, self.kind, self.plugin, self.meta(),
+                               hint="start from a model.pt of the same plugin and sizes")
+        checkpoint.load_weights(model, blob, path)
+
 
 def check_config(tc: TrainConfig) -> None:
     if not tc.data:
@@ -240,11 +247,9 @@ class Trainer:
                                              f"({exc})") from exc
 
     def init_weights(self, path: Path) -> None:
-        """Start from the weights of checkpoint ``path`` (same plugin and sizes); the
-        optimiser, schedule and step start afresh."""
-        blob = checkpoint.load(path, self.t.kind, self.t.plugin, self.t.meta(),
-                               hint="start from a model.pt of the same plugin and sizes")
-        checkpoint.load_weights(self.model, blob, path)
+        """Start from the weights of checkpoint ``path`` (:meth:`Trainable.init_weights`);
+        the optimiser, schedule and step start afresh."""
+        self.t.init_weights(self.model, path)
 
     def _save_last(self) -> None:
         import torch

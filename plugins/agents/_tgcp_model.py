@@ -59,11 +59,15 @@ class TgcpNetConfig:
     target_scale : float
         Position normalisation [m] for the target point and waypoint inputs.
     affordances : tuple[str, ...]
-        Scene facts an auxiliary head predicts from the joint features of both branches
-        (names of the dataset's ``affordances``, e.g. the distance to the next stop line and
-        whether the expert stops there); empty: no head. The head is trained only (its output
-        drives nothing): it makes the features carry what the actions depend on, as TCP's
-        speed head does.
+        Scene facts an auxiliary head predicts (names of the dataset's ``affordances``,
+        e.g. the distance to the next stop line and whether the expert stops there); empty:
+        no head. Trained with the rest, it makes the features carry what the actions depend
+        on, as TCP's speed head does; the agent's guard may brake on its output.
+    affordance_source : str
+        What the head reads: ``features``, the joint features of both branches, or ``map``,
+        the encoder's feature map through its own 1x1 reduction (as the trajectory branch
+        reads it). The joint features are a bottleneck the light does not pass from afar
+        (docs/learning); the map still holds it.
     affordance_inputs : bool
         Feed the head's predictions (detached: the head learns only from its own loss) to
         both decoders at every step, beside their inputs, so that the waypoints and actions
@@ -88,6 +92,7 @@ class TgcpNetConfig:
     target_scale: float = 20.0  # [m]
     affordances: tuple[str, ...] = ()
     affordance_inputs: bool = False
+    affordance_source: str = "features"
 
     def feature_size(self) -> tuple[int, int]:
         """Height and width of the encoder's final feature map [cells]."""
@@ -106,6 +111,9 @@ class TgcpNetConfig:
         if min(h, w) < self.min_feature_size:
             raise ValueError(f"image {self.image_height}x{self.image_width} is too small for the "
                              f"encoder: feature map {h}x{w} < {self.min_feature_size} cells")
+        if self.affordance_source not in ("features", "map"):
+            raise ValueError(f"affordance_source must be features or map, got "
+                             f"{self.affordance_source!r}")
         if self.affordance_inputs and not self.affordances:
             raise ValueError("affordance_inputs needs a head: name the facts in affordances")
         if self.frames < 1 or self.frame_stride < 1:
@@ -259,7 +267,35 @@ class TgcpNet(nn.Module):
         self.wp_att = SpatialAttention(2 * d, k, h * w)
         self.merge = _mlp(d + c, d, d)
         self.output_ctrl = _mlp(d, d, d)
-        self.affordance_head = _mlp(2 * d, k, len(cfg.affordances)) if cfg.affordances else None
+        n_aff = len(cfg.affordances)
+        if not n_aff:
+            self.affordance_head = None
+        elif cfg.affordance_source == "map":
+            self.affordance_head = nn.Sequential(
+                nn.Conv2d(c, cfg.spatial_channels, 1), nn.ReLU(inplace=True), nn.Flatten(),
+                _mlp(cfg.spatial_channels * h * w, k, n_aff))
+        else:
+            self.affordance_head = _mlp(2 * d, k, n_aff)
+        self._frozen = False
+
+    def freeze_trunk(self) -> None:
+        """Train only the affordance head from here on: every other weight keeps its value
+        and every other module stays in eval mode (BatchNorm statistics too)."""
+        if self.affordance_head is None:
+            raise ValueError("freeze_trunk needs an affordance head: name the facts in "
+                             "affordances")
+        for name, p in self.named_parameters():
+            p.requires_grad_(name.startswith("affordance_head."))
+        self._frozen = True
+        self.train(self.training)
+
+    def train(self, mode: bool = True) -> TgcpNet:
+        super().train(mode)
+        if self._frozen:
+            for name, module in self.named_children():
+                if name != "affordance_head":
+                    module.eval()
+        return self
 
     def forward(self, image: torch.Tensor, speed: torch.Tensor, command: torch.Tensor,
                 target_point: torch.Tensor) -> dict[str, torch.Tensor]:
@@ -288,7 +324,8 @@ class TgcpNet(nn.Module):
         feat = self.join_ctrl(torch.cat([self.init_att(meas, fmap), meas], 1))
         facts: list[torch.Tensor] = []  # extra decoder inputs; none keeps the hot path as it was
         if self.affordance_head is not None:
-            out["affordances"] = self.affordance_head(torch.cat([j_traj, feat], 1))
+            out["affordances"] = self.affordance_head(
+                fmap if cfg.affordance_source == "map" else torch.cat([j_traj, feat], 1))
             if cfg.affordance_inputs:
                 facts.append(out["affordances"].detach())
         wp = torch.zeros_like(tp)

@@ -14,11 +14,14 @@ The paper's fusion (eq. ``eq_command_combined`` with delta = 0): when turning (t
 trajectory steer exceeds ``turning_steer``) ``lambda_c * traj + (1 - lambda_c) * ctrl``,
 otherwise ``lambda_c * ctrl + (1 - lambda_c) * traj``. Of the blended pedals only the larger
 is applied (throttle capped at ``max_throttle``), so one branch's brake cannot cancel the
-other's throttle into a car that stands still. The agent is not delay-aware (the paper's
-TGCP row): it acts for the current slot on the frame it received, however old. A network
-trained on stacked frames (``net.frames`` > 1) also gets the frames it received
-``net.frame_stride``, 2 ``net.frame_stride``, ... frames before (its first frame until it
-has seen that many).
+other's throttle into a car that stands still. A checkpoint whose scene-fact head predicts
+``light_stop`` and ``light_distance`` (the shipped one: a head on the frozen encoder map)
+also guards the fused command: it brakes fully where the head says the expert stops for the
+next light and its stop line is in braking reach (``guard_*``). The agent is not
+delay-aware (the paper's TGCP row): it acts for the current slot on the frame it received,
+however old. A network trained on stacked frames (``net.frames`` > 1) also gets the frames
+it received ``net.frame_stride``, 2 ``net.frame_stride``, ... frames before (its first
+frame until it has seen that many).
 
 Weights come from ``checkpoint`` (default: the shipped ``checkpoints/tgcp.pt``, made by
 ``tocd-bench collect`` + ``tocd-bench train agent=tgcp``, recipe beside it); the network
@@ -30,7 +33,7 @@ from __future__ import annotations
 
 import math
 from collections import deque
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -70,14 +73,24 @@ class TgcpConfig(PluginConfig):
     max_steer_angle: float = 0.6109  # [rad] front-wheel angle at |steer| = 1
     slot: float = 0.05  # [s] slot duration tau
     threads: int | None = 1  # torch intra-op threads at run time; null: torch's default
+    # light guard: brake for a stop line the checkpoint's scene-fact head says the expert
+    # stops at (light_stop above guard_stop_p), once the predicted light_distance is within
+    # guard_margin + v^2 / (2 guard_decel). null: on when the head predicts both facts (the
+    # shipped one does); true: the checkpoint must have them
+    guard_light: bool | None = None
+    guard_stop_p: float = 0.5
+    guard_decel: float = 3.0  # [m/s^2]
+    guard_margin: float = 3.0  # [m]
     # training: network sizes, label sampling, loss weights (run time uses the checkpoint's)
     standstill_keep: float = 0.05  # share of "standing and staying" slots trained on
+    # train only the scene-fact head on train.init's frozen weights (which may lack the head)
+    train_head_only: bool = False
     waypoint_stride: int = 10  # [slots] between waypoints (TCP: 0.5 s)
     ctrl_stride: int = 5  # [slots] between future control steps
     net: TgcpNetConfig = field(default_factory=TgcpNetConfig)
     loss: TgcpLossWeights = field(default_factory=TgcpLossWeights)
     # scale of each scene fact net.affordances may name (the expert's): the head predicts
-    # value / scale, so each squared error is of order one (light_stop is 0 or 1)
+    # min(value, scale) / scale, so each squared error is of order one (light_stop is 0 or 1)
     affordance_scales: dict[str, float] = field(default_factory=lambda: {
         "light_distance": 50.0, "light_stop": 1.0, "lead_gap": 50.0, "lead_speed": 10.0})
 
@@ -108,6 +121,8 @@ def _meta(cfg: TgcpConfig) -> dict[str, Any]:
         del net["affordances"]  # as frames: checkpoints without the head predate it
     if not cfg.net.affordance_inputs:
         del net["affordance_inputs"]  # the same
+    if cfg.net.affordance_source == "features":
+        del net["affordance_source"]  # the same
     return meta
 
 
@@ -126,8 +141,12 @@ class TgcpAgent(Agent):
                              f"{cfg.action_estimate!r}")
         self._net: Any = None
         self._meta: dict[str, Any] = {}
+        if cfg.guard_decel <= 0 or cfg.guard_margin < 0:
+            raise ValueError(f"agent.guard_decel must be > 0 and agent.guard_margin >= 0 "
+                             f"(got {cfg.guard_decel}, {cfg.guard_margin})")
         self._integral = 0.0
         self._received: deque[np.ndarray] = deque(maxlen=1)
+        self._guard: dict[str, tuple[int, float]] = {}
         self.last_output: dict[str, Any] = {}
 
     @property
@@ -148,11 +167,13 @@ class TgcpAgent(Agent):
 
         def build(meta: dict[str, Any]) -> TgcpNet:
             self._meta = {"waypoint_stride": int(meta["waypoint_stride"]),
-                          "ctrl_stride": int(meta["ctrl_stride"])}
+                          "ctrl_stride": int(meta["ctrl_stride"]),
+                          "affordance_scales": dict(meta.get("affordance_scales", {}))}
             return TgcpNet(TgcpNetConfig(**meta["net"]))
 
         net = checkpoint.load_model(self.checkpoint_path, "agent", "tgcp", build,
                                     hint=TRAIN_HINT)
+        self._guard = self._guard_facts(tuple(net.cfg.affordances))
         if self.cfg.threads is not None:
             torch.set_num_threads(int(self.cfg.threads))
         self._net = fold_batch_norm(net.eval())
@@ -193,6 +214,13 @@ class TgcpAgent(Agent):
         action = self.fuse(traj, control)
         self.last_output = {"waypoints": waypoints, "traj": traj, "ctrl": control,
                             "turning": self.turning(traj)}
+        if self._guard:
+            row = out["affordances"][0].tolist()
+            facts = {name: row[i] * scale for name, (i, scale) in self._guard.items()}
+            self.last_output["facts"] = facts
+            if self.guard_brakes(facts, float(m.speed)):
+                self.last_output["guard"] = True
+                return Action(steer=action.steer, throttle=0.0, brake=1.0)
         return action
 
     def turning(self, traj: BranchCommand) -> bool:
@@ -211,6 +239,27 @@ class TgcpAgent(Agent):
         else:
             throttle = 0.0
         return Action(steer=action.steer, throttle=throttle, brake=brake)
+
+    def guard_brakes(self, facts: dict[str, float], speed: float) -> bool:
+        """Whether the predicted ``light_stop`` and ``light_distance`` [m] call for a full
+        brake at ``speed`` [m/s]: the expert stops there, and the line is in reach."""
+        cfg = self.cfg
+        reach = cfg.guard_margin + speed * speed / (2.0 * cfg.guard_decel)  # [m]
+        return facts["light_stop"] > cfg.guard_stop_p and facts["light_distance"] < reach
+
+    def _guard_facts(self, named: tuple[str, ...]) -> dict[str, tuple[int, float]]:
+        """The head's column and scale of each fact the guard reads (empty: no guard)."""
+        want = ("light_stop", "light_distance")
+        if self.cfg.guard_light is False or (self.cfg.guard_light is None
+                                             and not set(want) <= set(named)):
+            return {}
+        missing = [f for f in want if f not in named]
+        if missing:
+            raise ValueError(f"checkpoint {self.checkpoint_path} has no scene-fact head "
+                             f"predicting {missing} (it predicts {list(named) or 'none'}): "
+                             "set agent.guard_light=false, or train a head (docs/learning)")
+        scales = self._meta["affordance_scales"]
+        return {f: (named.index(f), float(scales[f])) for f in want}
 
     def _stacked(self, image: np.ndarray) -> np.ndarray:
         """``[H, W, 3 frames]``: ``image`` and the earlier received frames, newest first."""
@@ -292,6 +341,10 @@ class TgcpTraining(Trainable):
             raise ValueError(f"agent.net.affordances names {unscaled} without a scale: add "
                              f"them to agent.affordance_scales (has "
                              f"{sorted(cfg.affordance_scales)})")
+        if cfg.train_head_only and (not cfg.net.affordances or cfg.net.affordance_inputs):
+            raise ValueError("agent.train_head_only trains a scene-fact head that drives "
+                             "nothing: name agent.net.affordances, with "
+                             "agent.net.affordance_inputs=false")
         if len(set(cfg.net.affordances)) != len(cfg.net.affordances):
             raise ValueError(f"agent.net.affordances {list(cfg.net.affordances)} names one "
                              "twice")
@@ -314,7 +367,28 @@ class TgcpTraining(Trainable):
     def model(self) -> Any:
         from tocd_bench_plugins.agents._tgcp_model import TgcpNet
 
-        return TgcpNet(self.cfg.net)
+        net = TgcpNet(self.cfg.net)
+        if self.cfg.train_head_only:
+            net.freeze_trunk()
+        return net
+
+    def init_weights(self, model: Any, path: Path) -> None:
+        """As the trainer's, but with ``train_head_only`` from a checkpoint without the
+        head: its trunk must match, and the head starts fresh."""
+        if not self.cfg.train_head_only:
+            return super().init_weights(model, path)
+        from tocd_bench import checkpoint
+
+        trunk = replace(self.cfg, net=replace(self.cfg.net, affordances=(),
+                                              affordance_source="features"))
+        blob = checkpoint.load(path, self.kind, self.plugin, _meta(trunk),
+                               hint="agent.train_head_only starts from a checkpoint without a "
+                                    "scene-fact head, of the same sizes")
+        missing, unexpected = model.load_state_dict(blob["state_dict"], strict=False)
+        stray = unexpected + [k for k in missing if not k.startswith("affordance_head.")]
+        if stray:
+            raise checkpoint.CheckpointError(f"checkpoint {path} does not fit the network "
+                                             f"({stray[0]} and {len(stray) - 1} more)")
 
     def meta(self) -> dict[str, Any]:
         return _meta(self.cfg)
@@ -380,7 +454,7 @@ class TgcpTraining(Trainable):
                 raise ValueError("agent.net.affordances needs the dataset's scene fact names: "
                                  "call check(dataset) first")
             scale = np.array([cfg.affordance_scales[a] for a in net.affordances], np.float32)
-            facts = batch["affordances"][:, self._affordance_columns] / scale
+            facts = np.minimum(batch["affordances"][:, self._affordance_columns], scale) / scale
             targets["affordances"] = torch.from_numpy(facts.astype(np.float32))
         return targets
 
