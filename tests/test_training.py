@@ -283,6 +283,12 @@ def test_scene_fact_head_trains_on_the_experts_facts_and_its_checkpoint_drives(
     expected = batch["affordances"][:, [names.index("light_stop"), names.index("lead_gap")]]
     got = trainable.targets(batch)["affordances"].numpy()
     np.testing.assert_allclose(got, expected / np.array([1.0, 50.0]), rtol=1e-6)
+    # a smaller scale clips the fact there: a gap of 30 m or the 50 m horizon reads 1
+    near = TgcpTraining(replace(cfg, affordance_scales={**cfg.affordance_scales, "lead_gap": 10.0}))
+    near.check(train)
+    clipped = near.targets(batch)["affordances"].numpy()[:, 1]
+    np.testing.assert_allclose(clipped, np.minimum(expected[:, 1], 10.0) / 10.0, rtol=1e-6)
+    assert (expected[:, 1] > 10.0).any() and clipped.max() <= 1.0
 
     assert main([*RUN, *CAMERA, f"agent.checkpoint={out / training.MODEL}",
                  f"hydra.run.dir={tmp_path / 'drive'}"]) == 0
@@ -326,6 +332,23 @@ def test_a_head_trained_alone_on_a_frozen_checkpoint_guards_its_driving(
     facts = agent.last_output["facts"]
     assert set(facts) == {"light_stop", "light_distance"}  # the guard is on by default
     assert all(np.isfinite(v) for v in facts.values())
+    # a guard that always fires overrides the fused command; switched off, the trunk drives
+    # alone and the head is not even run
+    rng = np.random.default_rng(1)
+    frames = [_obs(rng, float(rng.uniform(0.0, 8.0)), 1 + i % 4) for i in range(8)]
+    always = TgcpAgent(TgcpConfig(checkpoint=str(out / training.MODEL), guard_stop_p=-1.0,
+                                  guard_margin=1e6))
+    off = TgcpAgent(TgcpConfig(checkpoint=str(out / training.MODEL), guard_light=False))
+    trunk = TgcpAgent(TgcpConfig(checkpoint=str(trained.model)))
+    for obs in frames:
+        action = always.act(obs)
+        assert always.last_output["guard"] is True
+        assert (action.throttle, action.brake) == (0.0, 1.0)
+        assert action.steer == pytest.approx(always.fuse(always.last_output["traj"],
+                                                         always.last_output["ctrl"]).steer)
+        assert off.act(obs) == trunk.act(obs)
+        assert "facts" not in off.last_output
+    assert off._net.affordance_head is None
     assert main([*RUN, *CAMERA, f"agent.checkpoint={out / training.MODEL}",
                  f"hydra.run.dir={tmp_path / 'drive'}"]) == 0
 

@@ -174,6 +174,8 @@ class TgcpAgent(Agent):
         net = checkpoint.load_model(self.checkpoint_path, "agent", "tgcp", build,
                                     hint=TRAIN_HINT)
         self._guard = self._guard_facts(tuple(net.cfg.affordances))
+        if not self._guard and not net.cfg.affordance_inputs:
+            net.affordance_head = None  # nothing would read its facts: spare it every slot
         if self.cfg.threads is not None:
             torch.set_num_threads(int(self.cfg.threads))
         self._net = fold_batch_norm(net.eval())
