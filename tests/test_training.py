@@ -323,6 +323,15 @@ def test_a_head_trained_alone_on_a_frozen_checkpoint_guards_its_driving(
                                                   if k.startswith("affordance_head.")}
     losses = [float(r["affordance"]) for r in _rows(out) if r["split"] == "train"]
     assert losses[-1] < losses[0]
+    # from a checkpoint with the same head, that head goes on from where it stopped
+    again = tmp_path / "again"
+    assert main(["train", *NET, *FAST, *head, f"train.data={data.train}",
+                 f"train.init={out / training.MODEL}", "train.batch_size=8", "train.max_steps=1",
+                 "train.lr=1e-9", "train.warmup_steps=0", "train.log_every=1",
+                 f"train.out={again}", f"hydra.run.dir={tmp_path / 'job2'}"]) == 0
+    assert float(_rows(again)[0]["affordance"]) < losses[0]
+    before, after = _state(out / training.MODEL), _state(again / training.MODEL)
+    assert all(torch.allclose(v, after[k], atol=1e-6) for k, v in before.items())
     meta = checkpoint.load(out / training.MODEL, "agent", "tgcp")["meta"]
     assert meta["net"]["affordance_source"] == "map"
     assert meta["affordance_scales"] == {"light_distance": 30.0, "light_stop": 1.0}
@@ -342,7 +351,7 @@ def test_a_head_trained_alone_on_a_frozen_checkpoint_guards_its_driving(
     trunk = TgcpAgent(TgcpConfig(checkpoint=str(trained.model)))
     for obs in frames:
         action = always.act(obs)
-        assert always.last_output["guard"] is True
+        assert always.last_output["guard"] == "light"
         assert (action.throttle, action.brake) == (0.0, 1.0)
         assert action.steer == pytest.approx(always.fuse(always.last_output["traj"],
                                                          always.last_output["ctrl"]).steer)
@@ -356,12 +365,15 @@ def test_a_head_trained_alone_on_a_frozen_checkpoint_guards_its_driving(
         ([*RUN, *CAMERA, f"agent.checkpoint={trained.model}", "agent.guard_light=true"],
          f"checkpoint {trained.model} has no scene-fact head predicting "
          "['light_stop', 'light_distance']"),
+        ([*RUN, *CAMERA, f"agent.checkpoint={out / training.MODEL}", "agent.guard_gap=true"],
+         f"checkpoint {out / training.MODEL} has no scene-fact head predicting ['lead_gap']"),
         ([*RUN, *CAMERA, f"agent.checkpoint={out / training.MODEL}", "agent.guard_decel=0"],
-         "agent.guard_decel must be > 0"),
+         "agent.guard_decel and guard_gap_decel must be > 0"),
         (["train", *NET, *FAST, "agent.train_head_only=true", f"train.data={data.train}",
           f"train.init={trained.model}", "train.max_steps=1"],
          "agent.train_head_only trains a scene-fact head"),
-        (["train", *NET, *FAST, *head, f"train.data={data.train}",
+        (["train", *NET, *FAST, "agent.train_head_only=true", "agent.net.affordances=[light_stop]",
+          "agent.net.affordance_source=map", f"train.data={data.train}",
           f"train.init={out / training.MODEL}", "train.max_steps=1"],
          f"checkpoint {out / training.MODEL} was made with net="),
     ]
@@ -380,7 +392,21 @@ def test_a_head_trained_alone_on_a_frozen_checkpoint_guards_its_driving(
 def test_guard_brakes_for_a_stop_line_in_reach(stop, distance, speed, brakes) -> None:
     """light_stop > 0.5 and the line within 3 m + v^2 / (2 * 3 m/s^2)."""
     facts = {"light_stop": stop, "light_distance": distance}
-    assert _agent().guard_brakes(facts, speed) is brakes
+    assert _agent().guard_brakes(facts, speed) == ("light" if brakes else None)
+
+
+@pytest.mark.parametrize(("gap", "speed", "rule"), [
+    (0.8, 0.0, "gap"),    # standing close behind a car
+    (1.2, 0.0, None),     # reach 1 m at a standstill
+    (1.05, 1.0, "gap"),   # reach 1 + 1 / 12 m at 1 m/s
+    (3.5, 6.0, "gap"),    # 1 + 36 / 12 = 4 m at 6 m/s
+    (5.0, 6.0, None),
+])
+def test_guard_brakes_for_a_lead_car_in_reach(gap, speed, rule) -> None:
+    """lead_gap within 1 m + v^2 / (2 * 6 m/s^2); the light rule needs its own facts."""
+    assert _agent().guard_brakes({"lead_gap": gap}, speed) == rule
+    facts = {"light_stop": 0.1, "light_distance": 2.0, "lead_gap": gap}
+    assert _agent().guard_brakes(facts, speed) == rule
 
 
 def test_fine_tuning_on_a_union_of_datasets(data, trained, tmp_path) -> None:
@@ -672,6 +698,29 @@ def test_standstill_thinning_keeps_every_moving_slot_and_a_share_of_standing_one
     staying = np.arange(n) < n // 4
     assert keep[~staying].all()
     assert 0.15 < keep[staying].mean() < 0.25
+
+
+def test_far_keep_keeps_every_slot_near_a_lead_car_and_a_share_of_the_rest(data) -> None:
+    """With agent.far_keep < 1 the selection reads the labeller's lead_gap (its column from
+    the dataset's fact names) and thins the slots with no car within near_gap."""
+    assert "affordances" not in TgcpTraining(TgcpConfig()).select_fields
+    training_ = TgcpTraining(TgcpConfig(net=SMALL, standstill_keep=1.0, far_keep=0.25,
+                                        near_gap=6.0))
+    assert "affordances" in training_.select_fields
+    ds = Dataset(data.train)
+    training_.check(ds)
+    n = 4000
+    facts = np.full((n, len(ds.affordances)), 50.0, np.float32)
+    near = np.arange(n) % 4 == 0
+    facts[near, ds.affordances.index("lead_gap")] = 2.0
+    waypoints = np.zeros((n, 40, 2), np.float32)
+    waypoints[:, :, 0] = 3.0  # all moving: only far_keep thins
+    keep = training_.select({"speed": np.full(n, 5.0, np.float32), "waypoints": waypoints,
+                             "affordances": facts}, np.random.default_rng(0))
+    assert keep[near].all()
+    assert 0.2 < keep[~near].mean() < 0.3
+    with pytest.raises(ValueError, match="agent.far_keep must be in"):
+        TgcpTraining(TgcpConfig(far_keep=0.0))
 
 
 def test_dataset_streams_only_the_selected_slots(data) -> None:

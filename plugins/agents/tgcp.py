@@ -81,8 +81,21 @@ class TgcpConfig(PluginConfig):
     guard_stop_p: float = 0.5
     guard_decel: float = 3.0  # [m/s^2]
     guard_margin: float = 3.0  # [m]
+    # gap guard: brake for a car ahead once the head's lead_gap (bumper to bumper) is within
+    # guard_gap_margin + v^2 / (2 guard_gap_decel): a last resort, near the car's full brake
+    # (8 m/s^2), where the expert keeps 3 m. Off by default: the shipped head does not know
+    # close gaps, and one that does drove no better (docs/learning); true: the head must
+    # predict lead_gap
+    guard_gap: bool | None = False
+    guard_gap_margin: float = 1.0  # [m]
+    guard_gap_decel: float = 6.0  # [m/s^2]
     # training: network sizes, label sampling, loss weights (run time uses the checkpoint's)
     standstill_keep: float = 0.05  # share of "standing and staying" slots trained on
+    # share of the slots trained on that have no lead car within near_gap [m] (the labeller's
+    # lead_gap): close ones are 2-3 % of every set, so a scene-fact head sees them more often
+    # when the rest is thinned
+    far_keep: float = 1.0
+    near_gap: float = 6.0  # [m]
     # train only the scene-fact head on train.init's frozen weights (which may lack the head)
     train_head_only: bool = False
     waypoint_stride: int = 10  # [slots] between waypoints (TCP: 0.5 s)
@@ -141,9 +154,12 @@ class TgcpAgent(Agent):
                              f"{cfg.action_estimate!r}")
         self._net: Any = None
         self._meta: dict[str, Any] = {}
-        if cfg.guard_decel <= 0 or cfg.guard_margin < 0:
-            raise ValueError(f"agent.guard_decel must be > 0 and agent.guard_margin >= 0 "
-                             f"(got {cfg.guard_decel}, {cfg.guard_margin})")
+        if min(cfg.guard_decel, cfg.guard_gap_decel) <= 0 or min(cfg.guard_margin,
+                                                                  cfg.guard_gap_margin) < 0:
+            raise ValueError(f"agent.guard_decel and guard_gap_decel must be > 0, "
+                             f"agent.guard_margin and guard_gap_margin >= 0 (got "
+                             f"{cfg.guard_decel}, {cfg.guard_gap_decel}, {cfg.guard_margin}, "
+                             f"{cfg.guard_gap_margin})")
         self._integral = 0.0
         self._received: deque[np.ndarray] = deque(maxlen=1)
         self._guard: dict[str, tuple[int, float]] = {}
@@ -220,8 +236,9 @@ class TgcpAgent(Agent):
             row = out["affordances"][0].tolist()
             facts = {name: row[i] * scale for name, (i, scale) in self._guard.items()}
             self.last_output["facts"] = facts
-            if self.guard_brakes(facts, float(m.speed)):
-                self.last_output["guard"] = True
+            rule = self.guard_brakes(facts, float(m.speed))
+            if rule:
+                self.last_output["guard"] = rule
                 return Action(steer=action.steer, throttle=0.0, brake=1.0)
         return action
 
@@ -242,26 +259,39 @@ class TgcpAgent(Agent):
             throttle = 0.0
         return Action(steer=action.steer, throttle=throttle, brake=brake)
 
-    def guard_brakes(self, facts: dict[str, float], speed: float) -> bool:
-        """Whether the predicted ``light_stop`` and ``light_distance`` [m] call for a full
-        brake at ``speed`` [m/s]: the expert stops there, and the line is in reach."""
-        cfg = self.cfg
-        reach = cfg.guard_margin + speed * speed / (2.0 * cfg.guard_decel)  # [m]
-        return facts["light_stop"] > cfg.guard_stop_p and facts["light_distance"] < reach
+    def guard_brakes(self, facts: dict[str, float], speed: float) -> str | None:
+        """The guard rule that calls for a full brake at ``speed`` [m/s], or None.
+
+        ``light``: the predicted ``light_stop`` says the expert stops for the next light,
+        and its ``light_distance`` [m] is within ``guard_margin`` + v^2 / (2 ``guard_decel``);
+        ``gap``: the predicted ``lead_gap`` [m] is within ``guard_gap_margin`` +
+        v^2 / (2 ``guard_gap_decel``). Each rule acts only when ``facts`` holds what it reads.
+        """
+        cfg, v2 = self.cfg, speed * speed
+        if ("light_stop" in facts and facts["light_stop"] > cfg.guard_stop_p
+                and facts["light_distance"] < cfg.guard_margin + v2 / (2.0 * cfg.guard_decel)):
+            return "light"
+        if ("lead_gap" in facts
+                and facts["lead_gap"] < cfg.guard_gap_margin + v2 / (2.0 * cfg.guard_gap_decel)):
+            return "gap"
+        return None
 
     def _guard_facts(self, named: tuple[str, ...]) -> dict[str, tuple[int, float]]:
-        """The head's column and scale of each fact the guard reads (empty: no guard)."""
-        want = ("light_stop", "light_distance")
-        if self.cfg.guard_light is False or (self.cfg.guard_light is None
-                                             and not set(want) <= set(named)):
-            return {}
-        missing = [f for f in want if f not in named]
-        if missing:
-            raise ValueError(f"checkpoint {self.checkpoint_path} has no scene-fact head "
-                             f"predicting {missing} (it predicts {list(named) or 'none'}): "
-                             "set agent.guard_light=false, or train a head (docs/learning)")
+        """The head's column and scale of each fact the enabled guards read (empty: none)."""
+        rules = {"guard_light": (self.cfg.guard_light, ("light_stop", "light_distance")),
+                 "guard_gap": (self.cfg.guard_gap, ("lead_gap",))}
+        read: list[str] = []
+        for option, (setting, want) in rules.items():
+            if setting is False or (setting is None and not set(want) <= set(named)):
+                continue
+            missing = [f for f in want if f not in named]
+            if missing:
+                raise ValueError(f"checkpoint {self.checkpoint_path} has no scene-fact head "
+                                 f"predicting {missing} (it predicts {list(named) or 'none'}):"
+                                 f" set agent.{option}=false, or train a head (docs/learning)")
+            read += want
         scales = self._meta["affordance_scales"]
-        return {f: (named.index(f), float(scales[f])) for f in want}
+        return {f: (named.index(f), float(scales[f])) for f in read}
 
     def _stacked(self, image: np.ndarray) -> np.ndarray:
         """``[H, W, 3 frames]``: ``image`` and the earlier received frames, newest first."""
@@ -335,9 +365,12 @@ class TgcpTraining(Trainable):
         self.cfg = cfg
         cfg.net.validate()
         self.history = tuple(j * cfg.net.frame_stride for j in range(1, cfg.net.frames))
-        if not 0.0 < cfg.standstill_keep <= 1.0:
-            raise ValueError(f"agent.standstill_keep must be in (0, 1], got "
-                             f"{cfg.standstill_keep}")
+        for key in ("standstill_keep", "far_keep"):
+            if not 0.0 < getattr(cfg, key) <= 1.0:
+                raise ValueError(f"agent.{key} must be in (0, 1], got {getattr(cfg, key)}")
+        if cfg.far_keep < 1.0:
+            self.select_fields = (*self.select_fields, "affordances")
+        self._lead_column: int | None = None  # of the dataset's facts, set by check
         unscaled = [a for a in cfg.net.affordances if a not in cfg.affordance_scales]
         if unscaled:
             raise ValueError(f"agent.net.affordances names {unscaled} without a scale: add "
@@ -362,9 +395,14 @@ class TgcpTraining(Trainable):
     def select(self, fields: dict[str, np.ndarray], rng: np.random.Generator) -> np.ndarray:
         """Keep every slot but a ``standstill_keep`` share of the :meth:`staying` ones: ~32 %
         of the expert's slots (red lights, queues), which otherwise teach "standing means
-        staying"."""
+        staying"; of those, with ``far_keep`` < 1, only that share where no lead car is
+        within ``near_gap``."""
         staying = self.staying(fields)
-        return ~staying | (rng.random(len(staying)) < self.cfg.standstill_keep)
+        keep = ~staying | (rng.random(len(staying)) < self.cfg.standstill_keep)
+        if self._lead_column is None:
+            return keep
+        near = fields["affordances"][:, self._lead_column] < self.cfg.near_gap
+        return keep & (near | (rng.random(len(near)) < self.cfg.far_keep))
 
     def model(self) -> Any:
         from tocd_bench_plugins.agents._tgcp_model import TgcpNet
@@ -375,17 +413,19 @@ class TgcpTraining(Trainable):
         return net
 
     def init_weights(self, model: Any, path: Path) -> None:
-        """As the trainer's, but with ``train_head_only`` from a checkpoint without the
-        head: its trunk must match, and the head starts fresh."""
-        if not self.cfg.train_head_only:
-            return super().init_weights(model, path)
+        """As the trainer's, but with ``train_head_only`` from a checkpoint with or without
+        the head: its trunk must match, and the head goes on from its weights (the same
+        facts and source) or starts fresh."""
         from tocd_bench import checkpoint
 
+        if not self.cfg.train_head_only or checkpoint.load(
+                path, self.kind, self.plugin)["meta"]["net"].get("affordances"):
+            return super().init_weights(model, path)
         trunk = replace(self.cfg, net=replace(self.cfg.net, affordances=(),
                                               affordance_source="features"))
         blob = checkpoint.load(path, self.kind, self.plugin, _meta(trunk),
-                               hint="agent.train_head_only starts from a checkpoint without a "
-                                    "scene-fact head, of the same sizes")
+                               hint="agent.train_head_only starts from a checkpoint of the "
+                                    "same sizes, with the same scene-fact head or none")
         missing, unexpected = model.load_state_dict(blob["state_dict"], strict=False)
         stray = unexpected + [k for k in missing if not k.startswith("affordance_head.")]
         if stray:
@@ -412,6 +452,12 @@ class TgcpTraining(Trainable):
             raise ValueError(f"dataset {dataset.folder} records {future} future actions, "
                              f"fewer than n_future_ctrl * ctrl_stride = "
                              f"{net.n_future_ctrl * cfg.ctrl_stride}")
+        if cfg.far_keep < 1.0:
+            if "lead_gap" not in dataset.affordances:
+                raise ValueError(f"agent.far_keep reads the scene fact lead_gap, which dataset "
+                                 f"{dataset.folder} lacks: collect it again with the expert "
+                                 "labelling, or set agent.far_keep=1")
+            self._lead_column = dataset.affordances.index("lead_gap")
         if net.affordances:
             missing = [a for a in net.affordances if a not in dataset.affordances]
             if missing:
