@@ -84,8 +84,8 @@ class TgcpConfig(PluginConfig):
     # gap guard: brake for a car ahead once the head's lead_gap (bumper to bumper) is within
     # guard_gap_margin + v^2 / (2 guard_gap_decel): a last resort, near the car's full brake
     # (8 m/s^2), where the expert keeps 3 m. Off by default: the shipped head does not know
-    # close gaps, and one that does drove no better (docs/learning); true: the head must
-    # predict lead_gap
+    # close gaps, and a head that does also reads lights worse (docs/learning); true: the
+    # head must predict lead_gap
     guard_gap: bool | None = False
     guard_gap_margin: float = 1.0  # [m]
     guard_gap_decel: float = 6.0  # [m/s^2]
