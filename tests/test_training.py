@@ -310,7 +310,8 @@ def test_a_head_trained_alone_on_a_frozen_checkpoint_guards_its_driving(
         sandbox, capsys, data, trained, tmp_path) -> None:
     """agent.train_head_only trains a scene-fact head on train.init's weights, which lack
     it and stay as they were; the checkpoint then drives with the light guard on."""
-    head = ["agent.train_head_only=true", "agent.net.affordances=[light_distance,light_stop]",
+    head = ["agent.train_head_only=true",
+            "agent.net.affordances=[light_distance,light_stop,lead_gap]",
             "agent.net.affordance_source=map", "agent.affordance_scales.light_distance=30"]
     out = tmp_path / "out"
     assert main(["train", *NET, *FAST, *head, f"train.data={data.train}",
@@ -334,12 +335,14 @@ def test_a_head_trained_alone_on_a_frozen_checkpoint_guards_its_driving(
     assert all(torch.allclose(v, after[k], atol=1e-6) for k, v in before.items())
     meta = checkpoint.load(out / training.MODEL, "agent", "tgcp")["meta"]
     assert meta["net"]["affordance_source"] == "map"
-    assert meta["affordance_scales"] == {"light_distance": 30.0, "light_stop": 1.0}
+    assert meta["affordance_scales"] == {"light_distance": 30.0, "light_stop": 1.0,
+                                         "lead_gap": 50.0}
 
     agent = TgcpAgent(TgcpConfig(checkpoint=str(out / training.MODEL)))
     agent.act(_obs(np.random.default_rng(0), 2.0, 4))
     facts = agent.last_output["facts"]
-    assert set(facts) == {"light_stop", "light_distance"}  # the guard is on by default
+    # the light guard is on by default, the gap guard off
+    assert set(facts) == {"light_stop", "light_distance"}
     assert all(np.isfinite(v) for v in facts.values())
     # a guard that always fires overrides the fused command; switched off, the trunk drives
     # alone and the head is not even run
@@ -347,6 +350,8 @@ def test_a_head_trained_alone_on_a_frozen_checkpoint_guards_its_driving(
     frames = [_obs(rng, float(rng.uniform(0.0, 8.0)), 1 + i % 4) for i in range(8)]
     always = TgcpAgent(TgcpConfig(checkpoint=str(out / training.MODEL), guard_stop_p=-1.0,
                                   guard_margin=1e6))
+    gap = TgcpAgent(TgcpConfig(checkpoint=str(out / training.MODEL), guard_light=False,
+                               guard_gap=True, guard_gap_margin=1e6))
     off = TgcpAgent(TgcpConfig(checkpoint=str(out / training.MODEL), guard_light=False))
     trunk = TgcpAgent(TgcpConfig(checkpoint=str(trained.model)))
     for obs in frames:
@@ -355,6 +360,9 @@ def test_a_head_trained_alone_on_a_frozen_checkpoint_guards_its_driving(
         assert (action.throttle, action.brake) == (0.0, 1.0)
         assert action.steer == pytest.approx(always.fuse(always.last_output["traj"],
                                                          always.last_output["ctrl"]).steer)
+        action = gap.act(obs)
+        assert (gap.last_output["guard"], set(gap.last_output["facts"])) == ("gap", {"lead_gap"})
+        assert (action.throttle, action.brake) == (0.0, 1.0)
         assert off.act(obs) == trunk.act(obs)
         assert "facts" not in off.last_output
     assert off._net.affordance_head is None
@@ -365,8 +373,8 @@ def test_a_head_trained_alone_on_a_frozen_checkpoint_guards_its_driving(
         ([*RUN, *CAMERA, f"agent.checkpoint={trained.model}", "agent.guard_light=true"],
          f"checkpoint {trained.model} has no scene-fact head predicting "
          "['light_stop', 'light_distance']"),
-        ([*RUN, *CAMERA, f"agent.checkpoint={out / training.MODEL}", "agent.guard_gap=true"],
-         f"checkpoint {out / training.MODEL} has no scene-fact head predicting ['lead_gap']"),
+        ([*RUN, *CAMERA, f"agent.checkpoint={trained.model}", "agent.guard_gap=true"],
+         f"checkpoint {trained.model} has no scene-fact head predicting ['lead_gap']"),
         ([*RUN, *CAMERA, f"agent.checkpoint={out / training.MODEL}", "agent.guard_decel=0"],
          "agent.guard_decel and guard_gap_decel must be > 0"),
         (["train", *NET, *FAST, "agent.train_head_only=true", f"train.data={data.train}",
@@ -721,6 +729,10 @@ def test_far_keep_keeps_every_slot_near_a_lead_car_and_a_share_of_the_rest(data)
     assert 0.2 < keep[~near].mean() < 0.3
     with pytest.raises(ValueError, match="agent.far_keep must be in"):
         TgcpTraining(TgcpConfig(far_keep=0.0))
+    with pytest.raises(ValueError, match="far_keep needs the dataset's scene fact names"):
+        TgcpTraining(TgcpConfig(net=SMALL, far_keep=0.5)).select(
+            {"speed": np.zeros(1, np.float32), "waypoints": waypoints[:1],
+             "affordances": facts[:1]}, np.random.default_rng(0))
 
 
 def test_dataset_streams_only_the_selected_slots(data) -> None:

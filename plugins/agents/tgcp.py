@@ -85,7 +85,7 @@ class TgcpConfig(PluginConfig):
     # guard_gap_margin + v^2 / (2 guard_gap_decel): a last resort, near the car's full brake
     # (8 m/s^2), where the expert keeps 3 m. Off by default: the shipped head does not know
     # close gaps, and a head that does also reads lights worse (docs/learning); true: the
-    # head must predict lead_gap
+    # head must predict lead_gap; null: on when it does
     guard_gap: bool | None = False
     guard_gap_margin: float = 1.0  # [m]
     guard_gap_decel: float = 6.0  # [m/s^2]
@@ -399,8 +399,11 @@ class TgcpTraining(Trainable):
         within ``near_gap``."""
         staying = self.staying(fields)
         keep = ~staying | (rng.random(len(staying)) < self.cfg.standstill_keep)
-        if self._lead_column is None:
+        if self.cfg.far_keep == 1.0:
             return keep
+        if self._lead_column is None:
+            raise ValueError("agent.far_keep needs the dataset's scene fact names: call "
+                             "check(dataset) first")
         near = fields["affordances"][:, self._lead_column] < self.cfg.near_gap
         return keep & (near | (rng.random(len(near)) < self.cfg.far_keep))
 
