@@ -3,8 +3,10 @@
 Inference, on real frames of a collected dataset, ``--threads`` torch threads:
 
 - baseline: the network straight from the checkpoint (eager, BatchNorm unfused);
-- agent: :meth:`TgcpAgent.act`, what the closed loop calls each slot (BatchNorm folded,
-  tensors from numpy, waypoint controller, fusion), median and p90 over ``--slots``;
+- agent: :meth:`TgcpAgent.act`, what the closed loop calls each slot (tensors from numpy,
+  the network traced, frozen and optimised for inference on the current control step,
+  waypoint controller, fusion, guards), median and p90 over ``--slots``; and the same with
+  ``agent.optimize=false`` (the eager network, BatchNorm folded);
 - batched: the network on batches of 8 and 32 frames, ms per frame.
 
 Training, ``tocd-bench train``'s loss + AdamW step on the agent's default network
@@ -44,6 +46,8 @@ def inference(data: Dataset, checkpoint: str | None, threads: int, slots: int) -
         cfg["checkpoint"] = checkpoint
     agent = registry.create("agent", OmegaConf.create(cfg))
     agent.reset(None)
+    unoptimized = registry.create("agent", OmegaConf.create({**cfg, "optimize": False}))
+    unoptimized.reset(None)
     samples = list(itertools.islice(data.samples(), slots))
     blob = ckpt.load(agent.checkpoint_path, "agent", "tgcp")
     eager = TgcpNet(TgcpNetConfig(**blob["meta"]["net"]))
@@ -58,7 +62,7 @@ def inference(data: Dataset, checkpoint: str | None, threads: int, slots: int) -
                 torch.tensor([int(s["command"]) for s in batch]),
                 torch.from_numpy(np.stack([s["target_point"] for s in batch])))
 
-    times_eager, times_agent = [], []
+    times_eager, times_agent, times_unoptimized = [], [], []
     with torch.inference_mode():
         for s in samples[:10]:
             eager(*tensors([s]))
@@ -73,12 +77,17 @@ def inference(data: Dataset, checkpoint: str | None, threads: int, slots: int) -
                                       target_point=s["target_point"],
                                       timestamp=int(s["timestamp"])))
         t0 = time.perf_counter()
+        unoptimized.act(obs)
+        t1 = time.perf_counter()
         agent.act(obs)
-        times_agent.append(time.perf_counter() - t0)
+        times_agent.append(time.perf_counter() - t1)
+        times_unoptimized.append(t1 - t0)
     e50, e90 = _ms(times_eager)
+    u50, u90 = _ms(times_unoptimized)
     a50, a90 = _ms(times_agent)
     print(f"inference, {threads} thread(s), {len(samples)} slots:")
     print(f"  baseline eager net, batch 1 : median {e50:5.2f} ms  p90 {e90:5.2f} ms")
+    print(f"  agent.act, optimize=false   : median {u50:5.2f} ms  p90 {u90:5.2f} ms")
     print(f"  agent.act, batch 1          : median {a50:5.2f} ms  p90 {a90:5.2f} ms "
           f"(target <= 5 ms)")
     net = agent._net

@@ -6,7 +6,8 @@ copies RUN_DIR/model.pt to DEST.pt and writes DEST.json: the training recipe plu
 content hash, counts, command and config of the collected datasets it used (data/train,
 data/val, and each part of a union such as data/train + data/dagger_a), the recipe of the
 model it was fine-tuned from (``train.init``, nested the same way, or the ``.json`` beside an
-installed one), and the script that reproduces it all.
+installed one), and the script that reproduces it all. RUN_DIR may hold joined heads
+(scripts/join_fact_heads.py): then each head's recipe is completed so.
 """
 
 from __future__ import annotations
@@ -21,7 +22,12 @@ from tocd_bench import checkpoint
 
 
 def with_datasets(recipe: dict[str, Any]) -> dict[str, Any]:
-    """``recipe`` with ``collect``: each dataset's manifest summary, by role."""
+    """``recipe`` with ``collect``: each dataset's manifest summary, by role; a recipe of
+    joined heads (scripts/join_fact_heads.py) gets it in each head's training recipe."""
+    if "heads" in recipe:
+        for head in recipe["heads"]:
+            head["recipe"] = completed(head["checkpoint"], head["recipe"])
+        return recipe
     parts = recipe["dataset"].get("parts")
     folders = ({f"train{i}": p["folder"] for i, p in enumerate(parts)} if parts
                else {"train": recipe["dataset"]["folder"]})
@@ -34,14 +40,18 @@ def with_datasets(recipe: dict[str, Any]) -> dict[str, Any]:
                                    "recipe": m["recipe"], "collect": m["config"]["collect"]}
     init = recipe.get("init")
     if init:
-        installed = Path(init["path"]).with_suffix(".json")
-        if installed.is_file():  # an installed checkpoint: its recipe is complete already
-            init["recipe"] = json.loads(installed.read_text())
-        else:
-            kind = recipe["train_config"]["target"]
-            blob = checkpoint.load(init["path"], kind, recipe["config"][kind]["name"])
-            init["recipe"] = with_datasets(dict(blob["recipe"]))
+        kind = recipe["train_config"]["target"]
+        init["recipe"] = completed(init["path"], checkpoint.load(
+            init["path"], kind, recipe["config"][kind]["name"])["recipe"])
     return recipe
+
+
+def completed(path: str, recipe: dict[str, Any]) -> dict[str, Any]:
+    """The recipe of the checkpoint at ``path``: the ``.json`` beside it when it was
+    installed (complete already), else ``recipe`` (its own) :func:`with_datasets`."""
+    installed = Path(path).with_suffix(".json")
+    return (json.loads(installed.read_text()) if installed.is_file()
+            else with_datasets(dict(recipe)))
 
 
 def main(run: str, dest: str, script: str) -> None:

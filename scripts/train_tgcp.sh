@@ -7,10 +7,16 @@
 #      fine-tuned on the expert and on-policy sets together: runs/tgcp_dagger1 (4500 steps,
 #      ~13 min);
 #   4. DAgger round 2: the same with the round-1 model driving: runs/tgcp (1000 steps, ~3 min);
-#   5. the guard's scene-fact head: the round-2 model drives (two more on-policy sets), and a
-#      head on its frozen encoder map learns the expert's light and lead facts:
+#   5. the light guard's scene-fact head: the round-2 model drives (two more on-policy sets),
+#      and a head on its frozen encoder map learns the expert's light and lead facts:
 #      runs/tgcp_guard (2000 steps of 64, ~7 min; no other weight changes);
-#   6. install the weights and their recipe (each stage's datasets, by content hash).
+#   6. the gap guard's head: the expert drives close behind cars (four close-gap sets, the
+#      default expert labelling, ~5 min), and a second head on the same frozen map learns
+#      from them and the stage-5 sets, with the slots far from a car thinned to 10 %:
+#      runs/tgcp_gap (one epoch, 1496 steps of 64, ~5 min);
+#   7. join the two heads, stage 5's for the light facts and stage 6's for lead_gap, on the
+#      round-2 trunk (runs/tgcp_heads), and install the weights and their recipe (each
+#      stage's datasets, by content hash).
 # The drivers of each round differ in one controller setting, for a wider spread of states.
 # Same commit + seeds give the same expert datasets; training is seeded (float rounding in
 # multi-threaded kernels can still differ across machines, and with it the on-policy sets).
@@ -25,7 +31,7 @@ bash scripts/collect_expert_data.sh
 tb=.venv/bin/tocd-bench
 tag=${1:+${1}_}
 shift $(($# > 0 ? 1 : 0))
-common=(train.val_data=data/val train.val_batches=60 train.log_every=50 "$@")
+common=(train.val_batches=60 train.log_every=50 "$@")
 
 dagger() {  # name seed driver-settings
   [ -f "data/$tag$1/manifest.json" ] ||
@@ -41,13 +47,13 @@ round() {  # name-a seed-a settings-a name-b seed-b settings-b: two collections 
 
 r=runs/$tag d=data/$tag
 [ -f ${r}tgcp_bc/model.pt ] ||
-  $tb train agent=tgcp train.data=data/train "${common[@]}" train.epochs=2 \
+  $tb train agent=tgcp train.data=data/train train.val_data=data/val "${common[@]}" train.epochs=2 \
     train.val_every=1000 train.out=${r}tgcp_bc
 
 round dagger_a 2 "checkpoint:${r}tgcp_bc/model.pt" \
       dagger_b 3 "checkpoint:${r}tgcp_bc/model.pt,brake_speed:0.2"
 [ -f ${r}tgcp_dagger1/model.pt ] ||
-  $tb train agent=tgcp "train.data=[data/train,${d}dagger_a,${d}dagger_b]" "${common[@]}" \
+  $tb train agent=tgcp "train.data=[data/train,${d}dagger_a,${d}dagger_b]" train.val_data=data/val "${common[@]}" \
     train.init=${r}tgcp_bc/model.pt train.max_steps=4500 train.lr=2e-4 \
     train.warmup_steps=100 train.val_every=500 train.out=${r}tgcp_dagger1
 
@@ -56,20 +62,65 @@ round dagger2_a 4 "checkpoint:${r}tgcp_dagger1/model.pt,lambda_c:0.6" \
 [ -f ${r}tgcp/model.pt ] ||
   $tb train agent=tgcp \
     "train.data=[data/train,${d}dagger_a,${d}dagger_b,${d}dagger2_a,${d}dagger2_b]" \
-    "${common[@]}" train.init=${r}tgcp_dagger1/model.pt train.max_steps=1000 \
+    train.val_data=data/val "${common[@]}" train.init=${r}tgcp_dagger1/model.pt train.max_steps=1000 \
     train.lr=1e-4 train.warmup_steps=50 train.val_every=500 train.out=${r}tgcp
 
 round guard_a 6 "checkpoint:${r}tgcp/model.pt" \
       guard_b 7 "checkpoint:${r}tgcp/model.pt,brake_speed:0.2"
+head=(train.init=${r}tgcp/model.pt agent.train_head_only=true agent.standstill_keep=1
+      'agent.net.affordances=[light_distance,light_stop,lead_gap]'
+      agent.net.affordance_source=map agent.affordance_scales.light_distance=30
+      agent.affordance_scales.lead_gap=10 train.batch_size=64 train.max_steps=2000
+      train.lr=1e-3 train.warmup_steps=50 train.val_every=500)
 [ -f ${r}tgcp_guard/model.pt ] ||
-  $tb train agent=tgcp "train.data=[data/train,${d}guard_a,${d}guard_b]" "${common[@]}" \
-    train.init=${r}tgcp/model.pt agent.train_head_only=true agent.standstill_keep=1 \
-    'agent.net.affordances=[light_distance,light_stop,lead_gap]' \
-    agent.net.affordance_source=map agent.affordance_scales.light_distance=30 \
-    agent.affordance_scales.lead_gap=10 train.batch_size=64 train.max_steps=2000 \
-    train.lr=1e-3 train.warmup_steps=50 train.val_every=500 train.out=${r}tgcp_guard
+  $tb train agent=tgcp "train.data=[data/train,${d}guard_a,${d}guard_b]" train.val_data=data/val "${common[@]}" \
+    "${head[@]}" train.out=${r}tgcp_guard
+
+set_of() {  # name seed driver [overrides]: 50 episodes x 1000 slots, labelled by the expert
+  [ -f "data/$1/manifest.json" ] ||
+    $tb collect collect.episodes=50 collect.max_slots=1000 collect.seed="$2" "${@:4}" \
+      collect.out="data/$1" "collect.dagger.driver=$3" progress=false
+}
+set_of close_a 8 '{name:expert,min_gap:0.5,time_gap:0.4}' & a=$!
+set_of close_b 9 '{name:expert,min_gap:1.2,time_gap:0.6}' & b=$!
+wait $a
+wait $b
+set_of close_c 10 '{name:expert,min_gap:0.5,time_gap:0.4}' world.n_vehicles=60 & a=$!
+set_of close_d 11 '{name:expert,min_gap:1.2,time_gap:0.6}' world.n_vehicles=60 & b=$!
+wait $a
+wait $b
+[ -f ${r}tgcp_gap/model.pt ] ||
+  $tb train agent=tgcp \
+    "train.data=[data/train,${d}guard_a,${d}guard_b,data/close_a,data/close_b,data/close_c,data/close_d]" \
+    train.val_data=data/val "${common[@]}" "${head[@]}" agent.far_keep=0.1 train.out=${r}tgcp_gap
+.venv/bin/python scripts/join_fact_heads.py ${r}tgcp_heads \
+  ${r}tgcp_guard:light_distance,light_stop ${r}tgcp_gap:lead_gap
+
+crowd=(world.n_pedestrians=60 world.ped_cross_rate=0.1)
+driver="{name:tgcp,checkpoint:${r}tgcp_heads/model.pt,optimize:false"
+set_of ${tag}ped_a 14 "$driver}" "${crowd[@]}" & a=$!
+set_of ${tag}ped_b 15 "$driver,brake_speed:0.2}" "${crowd[@]}" & b=$!
+wait $a
+wait $b
+set_of ped_c 16 '{name:expert}' "${crowd[@]}" & a=$!
+set_of ${tag}ped_d 17 "$driver}" & b=$!
+wait $a
+wait $b
+[ -f ${d}ped_val/manifest.json ] ||
+  $tb collect collect.episodes=16 collect.max_slots=600 collect.seed=1 "${crowd[@]}" \
+    'collect.towns=[test_town05,test_town06,test_town07,test_town08]' 'collect.routes=[0,4]' \
+    collect.out=${d}ped_val "collect.dagger.driver=$driver}" progress=false
+[ -f ${r}tgcp_ped/model.pt ] ||
+  $tb train agent=tgcp "train.data=[${d}ped_a,${d}ped_b,data/ped_c,${d}ped_d]" \
+    train.val_data=${d}ped_val "${common[@]}" "${head[@]}" 'agent.net.affordances=[ped_gap]' \
+    agent.affordance_scales.ped_gap=10 agent.far_keep=0.1 agent.near_fact=ped_gap \
+    agent.near_gap=10 train.epochs=4 train.out=${r}tgcp_ped
+.venv/bin/python scripts/join_fact_heads.py ${r}tgcp_guards \
+  ${r}tgcp_guard:light_distance,light_stop ${r}tgcp_gap:lead_gap ${r}tgcp_ped:ped_gap
 [ -n "$tag" ] && exit 0
-.venv/bin/python scripts/install_checkpoint.py runs/tgcp_guard \
+.venv/bin/python scripts/install_checkpoint.py runs/tgcp_guards \
   plugins/agents/checkpoints/tgcp.pt scripts/train_tgcp.sh
 cp runs/tgcp/curves.png docs/learning/tgcp_curves.png
 cp runs/tgcp_guard/curves.png docs/learning/tgcp_guard_curves.png
+cp runs/tgcp_gap/curves.png docs/learning/tgcp_gap_curves.png
+cp runs/tgcp_ped/curves.png docs/learning/tgcp_ped_curves.png

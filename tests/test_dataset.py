@@ -54,6 +54,8 @@ def test_manifest_counts_match_the_shards(tiny) -> None:
 
 
 def test_samples_stream_with_shapes_and_dtypes(tiny) -> None:
+    from tocd_bench_plugins.agents.expert import AFFORDANCES
+
     ds = Dataset(tiny)
     first = next(ds.samples())
     assert first["image"].shape == (*ds.image_shape[:2], 3) and first["image"].dtype == np.uint8
@@ -63,7 +65,7 @@ def test_samples_stream_with_shapes_and_dtypes(tiny) -> None:
                 "perturbed": ((), np.bool_), "target_speed": ((), np.float32),
                 "waypoints": ((40, 2), np.float32), "plan_speeds": ((40,), np.float32),
                 "future_actions": ((25, 3), np.float32), "future_mask": ((25,), np.bool_),
-                "affordances": ((4,), np.float32)}
+                "affordances": ((len(AFFORDANCES),), np.float32)}
     for key, (shape, dtype) in expected.items():
         assert np.shape(first[key]) == shape and np.asarray(first[key]).dtype == dtype, key
     assert first["town"] == "train_town01" and first["episode"] == 0 and first["slot"] == 0

@@ -169,22 +169,27 @@ def test_plan_reports_the_scene_facts_it_read():
     line, lead_x = 40.0, 20.0
     lights = {4: LightState(4, np.array([[line, -1.75], [line, 1.75]]), "red", 10.0)}
     lead = ActorState(9, "vehicle", np.array([lead_x, 0.0]), 0.0, np.array([2.0, 0.0]), 4.5, 1.8)
+    walker = ActorState(5, "pedestrian", np.array([30.0, 0.5]), 0.0, np.array([0.0, 0.0]),
+                        0.5, 0.5)
     agent = expert()
     agent.reset(route)
-    assert agent.affordances == ("light_distance", "light_stop", "lead_gap", "lead_speed")
-    agent.act(observe(privileged(route, car, 0, actors=[lead], lights=lights,
+    assert agent.affordances == ("light_distance", "light_stop", "lead_gap", "lead_speed",
+                                 "ped_gap")
+    agent.act(observe(privileged(route, car, 0, actors=[lead, walker], lights=lights,
                                  route_lights=[(line, 4)])))
     facts = dict(zip(agent.affordances, agent.last_plan.affordances.tolist(), strict=True))
     assert facts["light_distance"] == pytest.approx(line - EGO_LEN / 2, abs=0.05)
     assert facts["light_stop"] == 1.0
     assert facts["lead_gap"] == pytest.approx(lead_x - 4.5 / 2 - EGO_LEN / 2, abs=0.05)
     assert facts["lead_speed"] == pytest.approx(2.0, abs=1e-6)
+    assert facts["ped_gap"] == pytest.approx(30.0 - 0.5 / 2 - EGO_LEN / 2, abs=0.05)
     # a green light is still the next light, but not one to stop for; no lead: the horizon
     lights[4].state = "green"
     agent.act(observe(privileged(route, car, 1, lights=lights, route_lights=[(line, 4)])))
     facts = dict(zip(agent.affordances, agent.last_plan.affordances.tolist(), strict=True))
     assert facts["light_stop"] == 0.0 and facts["light_distance"] < line
     assert (facts["lead_gap"], facts["lead_speed"]) == (agent.cfg.horizon, 0.0)
+    assert facts["ped_gap"] == agent.cfg.horizon
 
 
 def test_lead_stands_plans_from_the_gap_alone():

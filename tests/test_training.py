@@ -14,6 +14,7 @@ import shutil
 from dataclasses import asdict, replace
 from pathlib import Path
 from types import SimpleNamespace
+from typing import Any
 
 import numpy as np
 import pytest
@@ -21,7 +22,11 @@ from conftest import one_line_error
 
 torch = pytest.importorskip("torch")
 
-from tocd_bench_plugins.agents._tgcp_model import TgcpNet, TgcpNetConfig  # noqa: E402
+from tocd_bench_plugins.agents._tgcp_model import (  # noqa: E402
+    TgcpNet,
+    TgcpNetConfig,
+    join_fact_heads,
+)
 from tocd_bench_plugins.agents.tgcp import (  # noqa: E402
     SHIPPED,
     BranchCommand,
@@ -29,7 +34,9 @@ from tocd_bench_plugins.agents.tgcp import (  # noqa: E402
     TgcpConfig,
     TgcpTraining,
     fold_batch_norm,
+    join_head_checkpoints,
 )
+from tocd_bench_plugins.agents.tgcp import __version__ as tgcp_version  # noqa: E402
 
 from tocd_bench import checkpoint, training  # noqa: E402
 from tocd_bench.base import Action, Delay, EdgeObservation, Measurements  # noqa: E402
@@ -341,7 +348,7 @@ def test_a_head_trained_alone_on_a_frozen_checkpoint_guards_its_driving(
     agent = TgcpAgent(TgcpConfig(checkpoint=str(out / training.MODEL)))
     agent.act(_obs(np.random.default_rng(0), 2.0, 4))
     facts = agent.last_output["facts"]
-    # the light guard is on by default, the gap guard off
+    # the light guard is on by default; the gap guard off, with lead_gap in the same head
     assert set(facts) == {"light_stop", "light_distance"}
     assert all(np.isfinite(v) for v in facts.values())
     # a guard that always fires overrides the fused command; switched off, the trunk drives
@@ -390,6 +397,65 @@ def test_a_head_trained_alone_on_a_frozen_checkpoint_guards_its_driving(
         assert message in err, (argv, err)
 
 
+def test_heads_trained_alone_on_one_trunk_join_into_a_checkpoint_with_both_guards(
+        data, trained, tmp_path) -> None:
+    """Two heads trained on the same frozen checkpoint join into one network: the first
+    head's light facts and the second's lead_gap, each as its part computed it, and the
+    trunk's driving unchanged; the joined checkpoint turns the gap guard on by itself."""
+    facts = "agent.net.affordances=[light_distance,light_stop,lead_gap]"
+    runs = []
+    for i, extra in enumerate((["train.seed=0"], ["train.seed=1", "agent.far_keep=0.5"])):
+        runs.append(tmp_path / f"head{i}")
+        assert main(["train", *NET, *FAST, "agent.train_head_only=true", facts,
+                     "agent.net.affordance_source=map", f"train.data={data.train}",
+                     f"train.init={trained.model}", "train.batch_size=8", "train.max_steps=4",
+                     "train.lr=3e-3", "train.log_every=2", *extra, f"train.out={runs[i]}",
+                     f"hydra.run.dir={tmp_path / f'job{i}'}"]) == 0
+    light, gap = (str(r / training.MODEL) for r in runs)
+    model = join_head_checkpoints([(light, ("light_distance", "light_stop")),
+                                   (gap, ("lead_gap",))], tmp_path / "joined", "test")
+    blob = checkpoint.load(model, "agent", "tgcp")
+    assert list(blob["meta"]["net"]["affordances"]) == ["light_distance", "light_stop", "lead_gap"]
+    assert list(blob["meta"]["net"]["affordance_heads"]) == [2, 1]
+    assert [h["checkpoint"] for h in blob["recipe"]["heads"]] == [light, gap]
+    assert blob["recipe"]["heads"][1]["recipe"]["config"]["agent"]["far_keep"] == 0.5
+
+    def net(path) -> Any:
+        return checkpoint.load_model(path, "agent", "tgcp",
+                                     lambda m: TgcpNet(TgcpNetConfig(**m["net"]))).eval()
+
+    rng = np.random.default_rng(0)
+    x = (torch.from_numpy(rng.integers(0, 256, (3, 3, H, W), dtype=np.uint8)),
+         torch.tensor([0.0, 3.0, 7.0]), torch.tensor([1, 3, 4]), torch.randn(3, 2) * 10)
+    with torch.no_grad():
+        a, b, j, trunk = net(light)(*x), net(gap)(*x), net(model)(*x), net(trained.model)(*x)
+    assert not torch.allclose(a["affordances"][:, 2], b["affordances"][:, 2])
+    torch.testing.assert_close(j["affordances"], torch.cat([a["affordances"][:, :2],
+                                                            b["affordances"][:, 2:]], 1))
+    for key in ("waypoints", "alpha", "beta", "speed"):
+        torch.testing.assert_close(j[key], trunk[key])
+
+    agent = TgcpAgent(TgcpConfig(checkpoint=str(model)))
+    agent.act(_obs(rng, 2.0, 4))
+    assert set(agent.last_output["facts"]) == {"light_stop", "light_distance", "lead_gap"}
+    # a lead_gap shared with the light facts in one head does not turn the gap guard on
+    single = TgcpAgent(TgcpConfig(checkpoint=gap))
+    single.act(_obs(rng, 2.0, 4))
+    assert set(single.last_output["facts"]) == {"light_stop", "light_distance"}
+
+    shifted = net(gap)
+    with torch.no_grad():
+        shifted.encoder.net[0].weight.add_(1.0)
+    with pytest.raises(ValueError, match="part 1 has another trunk than part 0"):
+        join_fact_heads([(net(light), ("light_stop",)), (shifted, ("lead_gap",))])
+    with pytest.raises(ValueError, match="part 1 must have one scene-fact head"):
+        join_fact_heads([(net(light), ("light_stop",)), (net(trained.model), ("lead_gap",))])
+    with pytest.raises(ValueError, match="the parts name a fact twice"):
+        join_fact_heads([(net(light), ("lead_gap",)), (net(gap), ("lead_gap",))])
+    with pytest.raises(ValueError, match=r"part 0 names \['colour'\]"):
+        join_fact_heads([(net(light), ("colour",))])
+
+
 @pytest.mark.parametrize(("stop", "distance", "speed", "brakes"), [
     (0.9, 2.0, 0.0, True),    # waiting at the line
     (0.1, 2.0, 0.0, False),   # it turned green
@@ -410,11 +476,14 @@ def test_guard_brakes_for_a_stop_line_in_reach(stop, distance, speed, brakes) ->
     (3.5, 6.0, "gap"),    # 1 + 36 / 12 = 4 m at 6 m/s
     (5.0, 6.0, None),
 ])
-def test_guard_brakes_for_a_lead_car_in_reach(gap, speed, rule) -> None:
-    """lead_gap within 1 m + v^2 / (2 * 6 m/s^2); the light rule needs its own facts."""
+def test_guard_brakes_for_a_lead_car_or_a_pedestrian_in_reach(gap, speed, rule) -> None:
+    """lead_gap (or ped_gap) within 1 m + v^2 / (2 * 6 m/s^2); the light rule needs its
+    own facts."""
     assert _agent().guard_brakes({"lead_gap": gap}, speed) == rule
     facts = {"light_stop": 0.1, "light_distance": 2.0, "lead_gap": gap}
     assert _agent().guard_brakes(facts, speed) == rule
+    walker = {"lead_gap": 50.0, "ped_gap": gap}
+    assert _agent().guard_brakes(walker, speed) == (rule and "ped")
 
 
 def test_fine_tuning_on_a_union_of_datasets(data, trained, tmp_path) -> None:
@@ -456,7 +525,7 @@ def test_dagger_collection_drives_with_the_learner_and_labels_with_the_expert(
     assert not np.allclose(shard["action"], shard["executed"])  # labels are the expert's
     manifest = json.loads((tmp_path / "learner" / "manifest.json").read_text())
     assert manifest["recipe"]["versions"]["plugins"]["driver"]["version"] == \
-        f"1+{checkpoint.digest(trained.model)}"
+        f"{tgcp_version}+{checkpoint.digest(trained.model)}"
 
 
 def test_dagger_collection_errors_are_one_line(sandbox, capsys, tmp_path) -> None:
@@ -486,7 +555,7 @@ def test_a_trained_checkpoint_drives(sandbox, trained, tmp_path) -> None:
     record = json.loads((tmp_path / "job" / "record.json").read_text())
     assert record["status"] == "ok" and record["episodes"][0]["slots"] == 5
     version = record["versions"]["plugins"]["agent"]["version"]
-    assert version.startswith("1+") and version != "1+none"  # the checkpoint's hash
+    assert version.startswith(f"{tgcp_version}+") and not version.endswith("+none")  # its hash
 
 
 def test_run_checkpoint_errors_are_one_line(sandbox, capsys, trained, tmp_path) -> None:
@@ -617,6 +686,36 @@ def test_act_fuses_the_branches_into_a_valid_action(trained) -> None:
     assert 0 < braked < 3 * 24
 
 
+def test_the_optimised_network_acts_as_the_eager_one(trained) -> None:
+    """By default the agent runs its network traced, frozen and optimised, on the current
+    control step alone: the waypoints, branch commands and facts of the eager network's
+    full forward, to float rounding."""
+    fast = TgcpAgent(TgcpConfig(checkpoint=str(trained.model)))
+    eager = TgcpAgent(TgcpConfig(checkpoint=str(trained.model), optimize=False))
+    rng = np.random.default_rng(3)
+    for i in range(8):
+        obs = _obs(rng, float(rng.uniform(0.0, 8.0)), 1 + i % 4)
+        fast.act(obs)
+        eager.act(obs)
+        a, b = fast.last_output, eager.last_output
+        np.testing.assert_allclose(a["waypoints"], b["waypoints"], atol=1e-4)
+        for branch in ("traj", "ctrl"):
+            np.testing.assert_allclose(list(asdict(a[branch]).values()),
+                                       list(asdict(b[branch]).values()), atol=1e-4)
+    assert isinstance(fast._acting, torch.jit.ScriptModule)
+    net = eager._net
+    x = _obs(rng, 3.0, 2)
+    inputs = (torch.from_numpy(x.image).permute(2, 0, 1)[None], torch.tensor([3.0]),
+              torch.tensor([2]), torch.from_numpy(x.measurements.target_point)[None])
+    with torch.no_grad():
+        full, now = net(*inputs), net(*inputs, future=False)
+    assert now["alpha"].shape[1] == 1 and full["alpha"].shape[1] == 1 + SMALL.n_future_ctrl
+    for key in ("waypoints", "speed"):
+        assert torch.equal(full[key], now[key])
+    assert torch.equal(full["alpha"][:, :1], now["alpha"])
+    assert torch.equal(full["beta"][:, :1], now["beta"])
+
+
 def test_blend_weights_and_clips() -> None:
     a, b = BranchCommand(1.0, 1.0, 0.0), BranchCommand(-1.0, 0.0, 1.0)
     assert a.blend(b, 0.75) == Action(steer=0.5, throttle=0.75, brake=0.25)
@@ -671,28 +770,35 @@ def test_shipped_checkpoint_loads_with_its_recipe() -> None:
     assert beside.is_file(), f"no recipe beside {SHIPPED}"
     shipped_recipe = json.loads(beside.read_text())
     assert shipped_recipe["script"] == "scripts/train_tgcp.sh"
-    # its guard head on the frozen trunk of the last DAgger round: the trunk is what the
-    # default training config makes (same meta without the head), the light guard is on
-    assert set(agent._guard) == {"light_stop", "light_distance"}
-    assert shipped_recipe["config"]["agent"]["train_head_only"] is True
+    # three heads on the frozen trunk of the last DAgger round, one per guard: the trunk is
+    # what the default training config makes (same meta without the heads), every guard on
+    assert set(agent._guard) == {"light_stop", "light_distance", "lead_gap", "ped_gap"}
+    assert shipped_recipe["command"].startswith("python scripts/join_fact_heads.py")
+    heads = shipped_recipe["heads"]
+    assert [h["facts"] for h in heads] == [["light_distance", "light_stop"], ["lead_gap"],
+                                           ["ped_gap"]]
+    assert len({h["recipe"]["init"]["digest"] for h in heads}) == 1
     scales = checkpoint.load(SHIPPED, "agent", "tgcp")["meta"]["affordance_scales"]
     guarded = TgcpConfig(net=cfg, affordance_scales={**TgcpConfig().affordance_scales, **scales})
     blob = checkpoint.load(SHIPPED, "agent", "tgcp", TgcpTraining(guarded).meta())
     trunk = TgcpTraining(TgcpConfig()).meta()["net"]
     assert all(checkpoint.plain(blob["meta"]["net"][k]) == checkpoint.plain(v)
                for k, v in trunk.items())
-    assert shipped_recipe["dataset"] == blob["recipe"]["dataset"]
-    # the chain: each stage's datasets by hash, and the stage it was fine-tuned from
-    stage = shipped_recipe
-    while stage is not None:
-        assert len(stage["dataset"]["content_hash"]) == 64
-        assert stage["git_commit"] and "seed" in stage
-        assert stage["command"].startswith("tocd-bench train")
-        parts = stage["dataset"].get("parts") or [stage["dataset"]]
-        train = [v["content_hash"] for k, v in stage["collect"].items() if k != "val"]
-        assert train == [p["content_hash"] for p in parts]
-        assert stage["collect"]["val"]["content_hash"] == stage["val_dataset"]["content_hash"]
-        stage = (stage.get("init") or {}).get("recipe")
+    for head, inside in zip(heads, blob["recipe"]["heads"], strict=True):
+        assert head["recipe"]["config"]["agent"]["train_head_only"] is True
+        assert head["recipe"]["dataset"] == inside["recipe"]["dataset"]
+        # the chain: each stage's datasets by hash, and the stage it was fine-tuned from
+        stage = head["recipe"]
+        while stage is not None:
+            assert len(stage["dataset"]["content_hash"]) == 64
+            assert stage["git_commit"] and "seed" in stage
+            assert stage["command"].startswith("tocd-bench train")
+            parts = stage["dataset"].get("parts") or [stage["dataset"]]
+            train = [v["content_hash"] for k, v in stage["collect"].items() if k != "val"]
+            assert train == [p["content_hash"] for p in parts]
+            assert (stage["collect"]["val"]["content_hash"]
+                    == stage["val_dataset"]["content_hash"])
+            stage = (stage.get("init") or {}).get("recipe")
 
 
 def test_standstill_thinning_keeps_every_moving_slot_and_a_share_of_standing_ones() -> None:
@@ -709,8 +815,9 @@ def test_standstill_thinning_keeps_every_moving_slot_and_a_share_of_standing_one
 
 
 def test_far_keep_keeps_every_slot_near_a_lead_car_and_a_share_of_the_rest(data) -> None:
-    """With agent.far_keep < 1 the selection reads the labeller's lead_gap (its column from
-    the dataset's fact names) and thins the slots with no car within near_gap."""
+    """With agent.far_keep < 1 the selection reads the labeller's lead_gap (agent.near_fact;
+    its column from the dataset's fact names) and thins the slots with no car within
+    near_gap."""
     assert "affordances" not in TgcpTraining(TgcpConfig()).select_fields
     training_ = TgcpTraining(TgcpConfig(net=SMALL, standstill_keep=1.0, far_keep=0.25,
                                         near_gap=6.0))
@@ -727,6 +834,18 @@ def test_far_keep_keeps_every_slot_near_a_lead_car_and_a_share_of_the_rest(data)
                              "affordances": facts}, np.random.default_rng(0))
     assert keep[near].all()
     assert 0.2 < keep[~near].mean() < 0.3
+    # agent.near_fact picks another distance: a pedestrian's gap instead of the lead car's
+    by_ped = TgcpTraining(TgcpConfig(net=SMALL, standstill_keep=1.0, far_keep=0.25,
+                                     near_fact="ped_gap"))
+    by_ped.check(ds)
+    walkers = np.full_like(facts, 50.0)
+    walkers[near, ds.affordances.index("ped_gap")] = 2.0
+    keep = by_ped.select({"speed": np.full(n, 5.0, np.float32), "waypoints": waypoints,
+                          "affordances": walkers}, np.random.default_rng(0))
+    assert keep[near].all()
+    assert 0.2 < keep[~near].mean() < 0.3
+    with pytest.raises(ValueError, match=r"reads the scene fact colour \(agent.near_fact\)"):
+        TgcpTraining(TgcpConfig(net=SMALL, far_keep=0.5, near_fact="colour")).check(ds)
     with pytest.raises(ValueError, match="agent.far_keep must be in"):
         TgcpTraining(TgcpConfig(far_keep=0.0))
     with pytest.raises(ValueError, match="far_keep needs the dataset's scene fact names"):
@@ -767,7 +886,8 @@ def test_stacked_frames_train_and_the_agent_stacks_what_it_received(data, tmp_pa
                  "train.log_every=3", f"train.out={out}", f"hydra.run.dir={tmp_path / 'job'}"
                  ]) == 0
     assert all(np.isfinite(float(r["total"])) for r in _rows(out))
-    agent = TgcpAgent(TgcpConfig(checkpoint=str(out / training.MODEL)))
+    # eager: the hook sees the network's input (the optimised one runs as a traced graph)
+    agent = TgcpAgent(TgcpConfig(checkpoint=str(out / training.MODEL), optimize=False))
     agent.reset(None)
     seen: list[np.ndarray] = []
     agent._net.register_forward_pre_hook(lambda net, args: seen.append(args[0][0].numpy()))

@@ -10,7 +10,7 @@ steer and index 1 the acceleration, both sampled in [0, 1] and mapped affinely t
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import torch
 import torch.nn.functional as F
@@ -68,6 +68,11 @@ class TgcpNetConfig:
         the encoder's feature map through its own 1x1 reduction (as the trajectory branch
         reads it). The joint features are a bottleneck the light does not pass from afar
         (docs/learning); the map still holds it.
+    affordance_heads : tuple[int, ...]
+        How many facts each of separate heads predicts, in the order of ``affordances``
+        (the sizes sum to their number); empty: one head for all. Heads share nothing
+        but their input, so one can be trained, or replaced (:func:`join_fact_heads`),
+        without changing what another predicts.
     affordance_inputs : bool
         Feed the head's predictions (detached: the head learns only from its own loss) to
         both decoders at every step, beside their inputs, so that the waypoints and actions
@@ -91,6 +96,7 @@ class TgcpNetConfig:
     speed_scale: float = 10.0  # [m/s]
     target_scale: float = 20.0  # [m]
     affordances: tuple[str, ...] = ()
+    affordance_heads: tuple[int, ...] = ()
     affordance_inputs: bool = False
     affordance_source: str = "features"
 
@@ -114,6 +120,10 @@ class TgcpNetConfig:
         if self.affordance_source not in ("features", "map"):
             raise ValueError(f"affordance_source must be features or map, got "
                              f"{self.affordance_source!r}")
+        if self.affordance_heads and (min(self.affordance_heads) < 1
+                                      or sum(self.affordance_heads) != len(self.affordances)):
+            raise ValueError(f"affordance_heads {tuple(self.affordance_heads)} must be sizes "
+                             f">= 1 that sum to the {len(self.affordances)} affordances")
         if self.affordance_inputs and not self.affordances:
             raise ValueError("affordance_inputs needs a head: name the facts in affordances")
         if self.frames < 1 or self.frame_stride < 1:
@@ -199,6 +209,21 @@ class SpatialAttention(nn.Module):
         return torch.einsum("bcn,bn->bc", fmap.flatten(2), weights)
 
 
+class FactHeads(nn.Module):
+    """Separate scene-fact heads on one input, their outputs side by side.
+
+    Input: what each head reads (the encoder map or the joint features). Output:
+    [B, sum of the heads' facts], float32, the first head's facts first.
+    """
+
+    def __init__(self, heads: list[nn.Module]):
+        super().__init__()
+        self.heads = nn.ModuleList(heads)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return torch.cat([head(x) for head in self.heads], 1)
+
+
 class TgcpNet(nn.Module):
     """TCP's two-branch network: GRU waypoint decoder and trajectory-guided control GRU.
 
@@ -270,13 +295,20 @@ class TgcpNet(nn.Module):
         n_aff = len(cfg.affordances)
         if not n_aff:
             self.affordance_head = None
-        elif cfg.affordance_source == "map":
-            self.affordance_head = nn.Sequential(
-                nn.Conv2d(c, cfg.spatial_channels, 1), nn.ReLU(inplace=True), nn.Flatten(),
-                _mlp(cfg.spatial_channels * h * w, k, n_aff))
+        elif cfg.affordance_heads:
+            self.affordance_head = FactHeads([self._fact_head(n) for n in cfg.affordance_heads])
         else:
-            self.affordance_head = _mlp(2 * d, k, n_aff)
+            self.affordance_head = self._fact_head(n_aff)
         self._frozen = False
+
+    def _fact_head(self, n_facts: int) -> nn.Sequential:
+        cfg = self.cfg
+        if cfg.affordance_source == "features":
+            return _mlp(2 * cfg.feature_dim, cfg.head_dim, n_facts)
+        h, w = cfg.feature_size()
+        return nn.Sequential(
+            nn.Conv2d(cfg.channels[-1], cfg.spatial_channels, 1), nn.ReLU(inplace=True),
+            nn.Flatten(), _mlp(cfg.spatial_channels * h * w, cfg.head_dim, n_facts))
 
     def freeze_trunk(self) -> None:
         """Train only the affordance head from here on: every other weight keeps its value
@@ -297,8 +329,28 @@ class TgcpNet(nn.Module):
                     module.eval()
         return self
 
+    def _pixels(self, image: torch.Tensor) -> torch.Tensor:
+        cfg = self.cfg
+        expected = (3 * cfg.frames, cfg.image_height, cfg.image_width)
+        if image.dim() != 4 or tuple(image.shape[1:]) != expected:
+            raise ValueError(f"image shape {tuple(image.shape)} != [B, {expected[0]}, "
+                             f"{cfg.image_height}, {cfg.image_width}]")
+        return image.float() / 255.0 if image.dtype == torch.uint8 else image.float()
+
+    def map_facts(self, image: torch.Tensor) -> torch.Tensor:
+        """The scene facts of a head on the encoder map (``affordance_source`` map) alone:
+        [B, len(affordances)] from ``image`` as :meth:`forward` takes it. The branches do
+        not run, so training such a head on a frozen trunk costs the encoder and the head."""
+        if self.affordance_head is None or self.cfg.affordance_source != "map":
+            raise ValueError("map_facts needs a scene-fact head on the encoder map: set "
+                             "affordances and affordance_source=map")
+        return self.affordance_head(self.encoder(self._pixels(image))[0])
+
     def forward(self, image: torch.Tensor, speed: torch.Tensor, command: torch.Tensor,
-                target_point: torch.Tensor) -> dict[str, torch.Tensor]:
+                target_point: torch.Tensor, future: bool = True) -> dict[str, torch.Tensor]:
+        """``future=False`` decodes the current control step only (``alpha``, ``beta`` and
+        ``ctrl_features`` of length 1): what an agent acting now reads, the same values,
+        without the future steps that only training's loss needs."""
         cfg = self.cfg
         expected = (3 * cfg.frames, cfg.image_height, cfg.image_width)
         if image.dim() != 4 or tuple(image.shape[1:]) != expected:
@@ -343,7 +395,7 @@ class TgcpNet(nn.Module):
         params = self.policy_head(feat)
         features, all_params = [feat], [params]
         hid = torch.zeros_like(feat)
-        for i in range(cfg.n_future_ctrl):
+        for i in range(cfg.n_future_ctrl if future else 0):
             hid = self.decoder_ctrl(torch.cat([feat, _beta_params(params), *facts], 1), hid)
             attended = self.wp_att(torch.cat([hid, traj_hidden[i]], 1), fmap)
             feat = feat + self.output_ctrl(self.merge(torch.cat([hid, attended], 1)))
@@ -354,6 +406,94 @@ class TgcpNet(nn.Module):
         out["alpha"], out["beta"] = ab[..., :N_ACTIONS], ab[..., N_ACTIONS:]
         out["ctrl_features"] = torch.stack(features, 1)
         return out
+
+
+class ActingNet(nn.Module):
+    """What an agent acting now reads of :class:`TgcpNet`, as a tuple (traceable).
+
+    Input: as :meth:`TgcpNet.forward`. Output: ``waypoints`` [B, n_waypoints, 2] [m];
+    ``alpha``, ``beta`` [B, 2] of the current control step; ``facts`` [B, len(affordances)]
+    ([B, 0] without a head), in the units the heads were trained in.
+    """
+
+    def __init__(self, net: TgcpNet):
+        super().__init__()
+        self.net = net
+
+    def forward(self, image: torch.Tensor, speed: torch.Tensor, command: torch.Tensor,
+                target_point: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        out = self.net(image, speed, command, target_point, future=False)
+        facts = out.get("affordances", out["waypoints"].new_zeros(len(image), 0))
+        return out["waypoints"], out["alpha"][:, 0], out["beta"][:, 0], facts
+
+
+def optimized_for_inference(net: TgcpNet, image_shape: tuple[int, int, int]) -> nn.Module:
+    """:class:`ActingNet` of ``net`` (eval mode) traced at batch 1 on frames of
+    ``image_shape`` [C, H, W] (uint8), frozen and optimised for inference: weights become
+    constants, conv + ReLU fuse, the convs run as oneDNN kernels where torch has them. The
+    same outputs to float rounding (~1e-6), in about half the time per slot at batch 1."""
+    import warnings
+
+    example = (torch.zeros((1, *image_shape), dtype=torch.uint8), torch.zeros(1),
+               torch.full((1,), N_COMMANDS, dtype=torch.int64), torch.zeros(1, 2))
+    with warnings.catch_warnings(), torch.no_grad():
+        # the input checks are Python branches the trace drops: the caller's inputs are valid
+        warnings.simplefilter("ignore", torch.jit.TracerWarning)
+        # torch 2.13 points to torch.compile instead, which needs a C++ toolchain and
+        # compiles in every worker process; this pass (pinned torch) needs neither
+        warnings.filterwarnings("ignore", "`torch.jit.optimize_for_inference` is deprecated",
+                                DeprecationWarning)
+        traced = torch.jit.trace(ActingNet(net).eval(), example, check_trace=False)
+        return torch.jit.optimize_for_inference(torch.jit.freeze(traced))
+
+
+def join_fact_heads(parts: list[tuple[TgcpNet, tuple[str, ...]]]) -> TgcpNet:
+    """One network with a head per part, each predicting the facts named for it.
+
+    Every part is a network with one scene-fact head and the same trunk (each weight
+    outside the heads equal: heads trained on one frozen trunk); part i's head keeps the
+    output rows of its named facts. The result has the facts in the order named
+    (``affordances``) and one head per part (``affordance_heads``): its outputs equal the
+    parts' for those facts, and everything else equals the trunk's.
+    """
+    if not parts:
+        raise ValueError("join_fact_heads needs at least one (network, facts) part")
+    first = parts[0][0]
+
+    def trunk(net: TgcpNet) -> dict[str, torch.Tensor]:
+        return {k: v for k, v in net.state_dict().items() if not k.startswith("affordance_head.")}
+
+    shared, state, names, sizes = trunk(first), {}, [], []
+    for i, (net, facts) in enumerate(parts):
+        cfg = net.cfg
+        if net.affordance_head is None or cfg.affordance_heads or cfg.affordance_inputs:
+            raise ValueError(f"part {i} must have one scene-fact head that feeds nothing "
+                             "(affordances set, affordance_heads empty, affordance_inputs off)")
+        if cfg.affordance_source != first.cfg.affordance_source:
+            raise ValueError(f"part {i} reads {cfg.affordance_source}, part 0 "
+                             f"{first.cfg.affordance_source}: heads of one network share it")
+        absent = [f for f in facts if f not in cfg.affordances]
+        if not facts or absent:
+            raise ValueError(f"part {i} names {list(facts)}; its head predicts "
+                             f"{list(cfg.affordances)}")
+        own = trunk(net)
+        differ = [k for k in shared if k not in own or not torch.equal(own[k], shared[k])]
+        if differ or own.keys() != shared.keys():
+            raise ValueError(f"part {i} has another trunk than part 0 (at "
+                             f"{(differ or sorted(own.keys() ^ shared.keys()))[0]}): join heads "
+                             "trained on the same frozen trunk")
+        rows = [list(cfg.affordances).index(f) for f in facts]
+        head = {k: v.clone() for k, v in net.affordance_head.state_dict().items()}
+        *_, out_w, out_b = head  # the output layer: its weight and bias come last
+        head[out_w], head[out_b] = head[out_w][rows], head[out_b][rows]
+        state.update({f"affordance_head.heads.{len(sizes)}.{k}": v for k, v in head.items()})
+        names += facts
+        sizes.append(len(facts))
+    if len(set(names)) != len(names):
+        raise ValueError(f"the parts name a fact twice: {names}")
+    joined = TgcpNet(replace(first.cfg, affordances=tuple(names), affordance_heads=tuple(sizes)))
+    joined.load_state_dict({**shared, **state})
+    return joined.eval()
 
 
 def _beta_params(raw: torch.Tensor) -> torch.Tensor:

@@ -51,8 +51,9 @@ _EPS = 1e-6
 #   horizon (the horizon if none); light_stop: 1 if the expert stops for that light (red, or
 #   a yellow it can stop for), else 0; lead_gap [m]: bumper to bumper, along the route, to
 #   the nearest moving vehicle in the path now (the horizon if none); lead_speed [m/s]: that
-#   vehicle's speed along the route (0 if none)
-AFFORDANCES = ("light_distance", "light_stop", "lead_gap", "lead_speed")
+#   vehicle's speed along the route (0 if none); ped_gap [m]: front bumper, along the route,
+#   to the nearest pedestrian in the path now (the horizon if none)
+AFFORDANCES = ("light_distance", "light_stop", "lead_gap", "lead_speed", "ped_gap")
 
 
 @dataclass
@@ -317,7 +318,7 @@ class ExpertAgent(Agent):
         v2cap, why = r.caps(cruise2)
         v2cap, why = v2cap[i0:i1], why[i0:i1]  # views: `_profile` copies before writing
         cons: list[tuple[float, float, str]] = []  # (s_c [m], v_c [m/s], reason)
-        self._scene = [cfg.horizon, 0.0, cfg.horizon, 0.0]  # AFFORDANCES, filled below
+        self._scene = [cfg.horizon, 0.0, cfg.horizon, 0.0, cfg.horizon]  # AFFORDANCES
         self._light_constraints(p, s_ego, speed, half_len, cons)
         if p.actors:
             crossings: list[_Crossing] = []
@@ -462,6 +463,7 @@ class ExpertAgent(Agent):
         for i in np.flatnonzero(now).tolist():
             if kind[i] == "pedestrian":
                 cons.append((float(rear[i, 0]) - cfg.pedestrian_margin, 0.0, "pedestrian"))
+                self._scene[4] = min(self._scene[4], float(rear[i, 0]) - s_ego)
                 continue
             # follow a vehicle at its speed along the route (as if standing with lead_stands);
             # parked cars stand still

@@ -14,10 +14,12 @@ The paper's fusion (eq. ``eq_command_combined`` with delta = 0): when turning (t
 trajectory steer exceeds ``turning_steer``) ``lambda_c * traj + (1 - lambda_c) * ctrl``,
 otherwise ``lambda_c * ctrl + (1 - lambda_c) * traj``. Of the blended pedals only the larger
 is applied (throttle capped at ``max_throttle``), so one branch's brake cannot cancel the
-other's throttle into a car that stands still. A checkpoint whose scene-fact head predicts
-``light_stop`` and ``light_distance`` (the shipped one: a head on the frozen encoder map)
-also guards the fused command: it brakes fully where the head says the expert stops for the
-next light and its stop line is in braking reach (``guard_*``). The agent is not
+other's throttle into a car that stands still. A checkpoint whose scene-fact heads predict
+``light_stop`` and ``light_distance`` (the shipped one: heads on the frozen encoder map)
+also guards the fused command: it brakes fully where a head says the expert stops for the
+next light and its stop line is in braking reach, and, with a head of its own for
+``lead_gap`` (or ``ped_gap``), where the car (pedestrian) ahead is within braking reach
+(``guard_*``). The agent is not
 delay-aware (the paper's TGCP row): it acts for the current slot on the frame it received,
 however old. A network trained on stacked frames (``net.frames`` > 1) also gets the frames
 it received ``net.frame_stride``, 2 ``net.frame_stride``, ... frames before (its first
@@ -31,6 +33,7 @@ model and the TCP loss on the collected labels.
 
 from __future__ import annotations
 
+import json
 import math
 from collections import deque
 from dataclasses import asdict, dataclass, field, replace
@@ -45,7 +48,7 @@ from tocd_bench.dataset import Dataset
 from tocd_bench.registry import register_agent
 from tocd_bench.training import Trainable
 
-__version__ = "1"
+__version__ = "2"
 
 SHIPPED = Path(__file__).resolve().parent / "checkpoints" / "tgcp.pt"
 TRAIN_HINT = ("train one with `tocd-bench train agent=tgcp train.data=DATASET`, or set "
@@ -73,6 +76,9 @@ class TgcpConfig(PluginConfig):
     max_steer_angle: float = 0.6109  # [rad] front-wheel angle at |steer| = 1
     slot: float = 0.05  # [s] slot duration tau
     threads: int | None = 1  # torch intra-op threads at run time; null: torch's default
+    # run a traced, frozen network optimised for inference (the same outputs to float
+    # rounding, faster per slot); false: the eager network
+    optimize: bool = True
     # light guard: brake for a stop line the checkpoint's scene-fact head says the expert
     # stops at (light_stop above guard_stop_p), once the predicted light_distance is within
     # guard_margin + v^2 / (2 guard_decel). null: on when the head predicts both facts (the
@@ -83,18 +89,23 @@ class TgcpConfig(PluginConfig):
     guard_margin: float = 3.0  # [m]
     # gap guard: brake for a car ahead once the head's lead_gap (bumper to bumper) is within
     # guard_gap_margin + v^2 / (2 guard_gap_decel): a last resort, near the car's full brake
-    # (8 m/s^2), where the expert keeps 3 m. Off by default: the shipped head does not know
-    # close gaps, and a head that does also reads lights worse (docs/learning); true: the
-    # head must predict lead_gap; null: on when it does
-    guard_gap: bool | None = False
+    # (8 m/s^2), where the expert keeps 3 m. null: on when the checkpoint has separate heads
+    # (net.affordance_heads) and one predicts lead_gap, as the shipped one's second head
+    # does, trained on close-gap sets: one head for the light and the gap learns close gaps
+    # only at the light's cost (docs/learning); true: the checkpoint must predict lead_gap
+    guard_gap: bool | None = None
     guard_gap_margin: float = 1.0  # [m]
     guard_gap_decel: float = 6.0  # [m/s^2]
+    # pedestrian guard: the same for a pedestrian in the path (the head's ped_gap), with the
+    # gap guard's reach; null: on when a separate head predicts ped_gap
+    guard_ped: bool | None = None
     # training: network sizes, label sampling, loss weights (run time uses the checkpoint's)
     standstill_keep: float = 0.05  # share of "standing and staying" slots trained on
-    # share of the slots trained on that have no lead car within near_gap [m] (the labeller's
-    # lead_gap): close ones are 2-3 % of every set, so a scene-fact head sees them more often
-    # when the rest is thinned
+    # share of the slots trained on whose labelled near_fact (a distance) is not within
+    # near_gap [m]: a lead car that close is in 2-3 % of every set, so a scene-fact head sees
+    # such slots more often when the rest is thinned
     far_keep: float = 1.0
+    near_fact: str = "lead_gap"
     near_gap: float = 6.0  # [m]
     # train only the scene-fact head on train.init's frozen weights (which may lack the head)
     train_head_only: bool = False
@@ -105,7 +116,8 @@ class TgcpConfig(PluginConfig):
     # scale of each scene fact net.affordances may name (the expert's): the head predicts
     # min(value, scale) / scale, so each squared error is of order one (light_stop is 0 or 1)
     affordance_scales: dict[str, float] = field(default_factory=lambda: {
-        "light_distance": 50.0, "light_stop": 1.0, "lead_gap": 50.0, "lead_speed": 10.0})
+        "light_distance": 50.0, "light_stop": 1.0, "lead_gap": 50.0, "lead_speed": 10.0,
+        "ped_gap": 50.0})
 
 
 @dataclass(frozen=True)
@@ -132,6 +144,8 @@ def _meta(cfg: TgcpConfig) -> dict[str, Any]:
         meta["affordance_scales"] = {a: cfg.affordance_scales[a] for a in cfg.net.affordances}
     else:
         del net["affordances"]  # as frames: checkpoints without the head predate it
+    if not cfg.net.affordance_heads:
+        del net["affordance_heads"]  # the same
     if not cfg.net.affordance_inputs:
         del net["affordance_inputs"]  # the same
     if cfg.net.affordance_source == "features":
@@ -153,6 +167,7 @@ class TgcpAgent(Agent):
             raise ValueError(f"agent.action_estimate must be mean or mode, got "
                              f"{cfg.action_estimate!r}")
         self._net: Any = None
+        self._acting: Any = None  # what act runs: the net, traced and optimised or eager
         self._meta: dict[str, Any] = {}
         if min(cfg.guard_decel, cfg.guard_gap_decel) <= 0 or min(cfg.guard_margin,
                                                                   cfg.guard_gap_margin) < 0:
@@ -177,7 +192,11 @@ class TgcpAgent(Agent):
 
     def _load(self) -> None:
         import torch
-        from tocd_bench_plugins.agents._tgcp_model import TgcpNet
+        from tocd_bench_plugins.agents._tgcp_model import (
+            ActingNet,
+            TgcpNet,
+            optimized_for_inference,
+        )
 
         from tocd_bench import checkpoint
 
@@ -189,12 +208,16 @@ class TgcpAgent(Agent):
 
         net = checkpoint.load_model(self.checkpoint_path, "agent", "tgcp", build,
                                     hint=TRAIN_HINT)
-        self._guard = self._guard_facts(tuple(net.cfg.affordances))
+        self._guard = self._guard_facts(tuple(net.cfg.affordances),
+                                        separate=bool(net.cfg.affordance_heads))
         if not self._guard and not net.cfg.affordance_inputs:
             net.affordance_head = None  # nothing would read its facts: spare it every slot
         if self.cfg.threads is not None:
             torch.set_num_threads(int(self.cfg.threads))
         self._net = fold_batch_norm(net.eval())
+        shape = (3 * net.cfg.frames, net.cfg.image_height, net.cfg.image_width)
+        self._acting = (optimized_for_inference(self._net, shape) if self.cfg.optimize
+                        else ActingNet(self._net))
         self._received = deque(maxlen=(net.cfg.frames - 1) * net.cfg.frame_stride + 1)
 
     def reset(self, route: Route) -> None:
@@ -220,20 +243,20 @@ class TgcpAgent(Agent):
                              f"{net_cfg.image_width}: {TRAIN_HINT} on frames of this size")
         m = obs.measurements
         with torch.inference_mode():
-            out = self._net(torch.from_numpy(self._stacked(image)).permute(2, 0, 1)[None],
-                            torch.tensor([m.speed], dtype=torch.float32),
-                            torch.tensor([int(m.command)], dtype=torch.int64),
-                            torch.from_numpy(np.asarray(m.target_point, np.float32))[None])
-            ctrl = beta_to_action(out["alpha"][0, 0], out["beta"][0, 0],
-                                  self.cfg.action_estimate).numpy()
-        waypoints = out["waypoints"][0].numpy()
+            waypoints, alpha, beta, facts = self._acting(
+                torch.from_numpy(self._stacked(image)).permute(2, 0, 1)[None],
+                torch.tensor([m.speed], dtype=torch.float32),
+                torch.tensor([int(m.command)], dtype=torch.int64),
+                torch.from_numpy(np.asarray(m.target_point, np.float32))[None])
+            ctrl = beta_to_action(alpha[0], beta[0], self.cfg.action_estimate).numpy()
+        waypoints = waypoints[0].numpy()
         traj = self._trajectory_command(waypoints, float(m.speed))
         control = control_command(float(ctrl[0]), float(ctrl[1]))
         action = self.fuse(traj, control)
         self.last_output = {"waypoints": waypoints, "traj": traj, "ctrl": control,
                             "turning": self.turning(traj)}
         if self._guard:
-            row = out["affordances"][0].tolist()
+            row = facts[0].tolist()
             facts = {name: row[i] * scale for name, (i, scale) in self._guard.items()}
             self.last_output["facts"] = facts
             rule = self.guard_brakes(facts, float(m.speed))
@@ -265,24 +288,30 @@ class TgcpAgent(Agent):
         ``light``: the predicted ``light_stop`` says the expert stops for the next light,
         and its ``light_distance`` [m] is within ``guard_margin`` + v^2 / (2 ``guard_decel``);
         ``gap``: the predicted ``lead_gap`` [m] is within ``guard_gap_margin`` +
-        v^2 / (2 ``guard_gap_decel``). Each rule acts only when ``facts`` holds what it reads.
+        v^2 / (2 ``guard_gap_decel``); ``ped``: the predicted ``ped_gap`` is, the same reach.
+        Each rule acts only when ``facts`` holds what it reads.
         """
         cfg, v2 = self.cfg, speed * speed
         if ("light_stop" in facts and facts["light_stop"] > cfg.guard_stop_p
                 and facts["light_distance"] < cfg.guard_margin + v2 / (2.0 * cfg.guard_decel)):
             return "light"
-        if ("lead_gap" in facts
-                and facts["lead_gap"] < cfg.guard_gap_margin + v2 / (2.0 * cfg.guard_gap_decel)):
+        reach = cfg.guard_gap_margin + v2 / (2.0 * cfg.guard_gap_decel)
+        if "lead_gap" in facts and facts["lead_gap"] < reach:
             return "gap"
+        if "ped_gap" in facts and facts["ped_gap"] < reach:
+            return "ped"
         return None
 
-    def _guard_facts(self, named: tuple[str, ...]) -> dict[str, tuple[int, float]]:
-        """The head's column and scale of each fact the enabled guards read (empty: none)."""
-        rules = {"guard_light": (self.cfg.guard_light, ("light_stop", "light_distance")),
-                 "guard_gap": (self.cfg.guard_gap, ("lead_gap",))}
+    def _guard_facts(self, named: tuple[str, ...], separate: bool
+                     ) -> dict[str, tuple[int, float]]:
+        """The heads' column and scale of each fact the enabled guards read (empty: none);
+        ``separate``: the facts come from more than one head."""
+        rules = {"guard_light": (self.cfg.guard_light, ("light_stop", "light_distance"), True),
+                 "guard_gap": (self.cfg.guard_gap, ("lead_gap",), separate),
+                 "guard_ped": (self.cfg.guard_ped, ("ped_gap",), separate)}
         read: list[str] = []
-        for option, (setting, want) in rules.items():
-            if setting is False or (setting is None and not set(want) <= set(named)):
+        for option, (setting, want, auto) in rules.items():
+            if setting is False or (setting is None and not (auto and set(want) <= set(named))):
                 continue
             missing = [f for f in want if f not in named]
             if missing:
@@ -329,6 +358,43 @@ class TgcpAgent(Agent):
         return TgcpTraining(self.cfg)
 
 
+def join_head_checkpoints(parts: list[tuple[str, tuple[str, ...]]], out: str | Path,
+                          command: str) -> Path:
+    """Write one tgcp checkpoint with a scene-fact head per part: ``parts`` are (checkpoint,
+    facts) pairs of heads trained on the same frozen trunk (``agent.train_head_only``), each
+    kept for the facts named (:func:`~tocd_bench_plugins.agents._tgcp_model.join_fact_heads`).
+    ``out`` is a run folder: ``model.pt`` and ``recipe.json``, whose ``heads`` hold each
+    part's facts, checkpoint and training recipe; ``command`` is the line that made it."""
+    from tocd_bench_plugins.agents._tgcp_model import TgcpNet, join_fact_heads
+
+    from tocd_bench import checkpoint
+    from tocd_bench.results import atomic_write, collect_versions, git_commit
+
+    blobs = [checkpoint.load(path, "agent", "tgcp") for path, _ in parts]
+    strides = {(b["meta"]["waypoint_stride"], b["meta"]["ctrl_stride"]) for b in blobs}
+    if len(strides) > 1:
+        raise checkpoint.CheckpointError(f"checkpoints {[p for p, _ in parts]} differ in "
+                                         f"(waypoint_stride, ctrl_stride) {sorted(strides)}: "
+                                         "join heads of one trunk")
+    nets = [checkpoint.load_model(path, "agent", "tgcp",
+                                  lambda meta: TgcpNet(TgcpNetConfig(**meta["net"])))
+            for path, _ in parts]
+    joined = join_fact_heads([(net, tuple(facts)) for net, (_, facts) in zip(nets, parts,
+                                                                            strict=True)])
+    scales = {f: blob["meta"]["affordance_scales"][f]
+              for blob, (_, facts) in zip(blobs, parts, strict=True) for f in facts}
+    (waypoint_stride, ctrl_stride), = strides
+    cfg = TgcpConfig(net=joined.cfg, affordance_scales=scales, waypoint_stride=waypoint_stride,
+                     ctrl_stride=ctrl_stride)
+    recipe = {"command": command, "git_commit": git_commit(), "versions": collect_versions(),
+              "heads": [{"facts": list(facts), "checkpoint": str(path), "recipe": blob["recipe"]}
+                        for (path, facts), blob in zip(parts, blobs, strict=True)]}
+    out = Path(out)
+    checkpoint.save(out / "model.pt", "agent", "tgcp", _meta(cfg), joined.state_dict(), recipe)
+    atomic_write(out / "recipe.json", (json.dumps(recipe, indent=1, default=str) + "\n").encode())
+    return out / "model.pt"
+
+
 def control_command(steer: float, accel: float) -> BranchCommand:
     """The control branch's point estimate (steer, acceleration in [-1, 1]) as pedals:
     throttle if > 0, brake if < -0.05."""
@@ -370,7 +436,7 @@ class TgcpTraining(Trainable):
                 raise ValueError(f"agent.{key} must be in (0, 1], got {getattr(cfg, key)}")
         if cfg.far_keep < 1.0:
             self.select_fields = (*self.select_fields, "affordances")
-        self._lead_column: int | None = None  # of the dataset's facts, set by check
+        self._near_column: int | None = None  # near_fact of the dataset's, set by check
         unscaled = [a for a in cfg.net.affordances if a not in cfg.affordance_scales]
         if unscaled:
             raise ValueError(f"agent.net.affordances names {unscaled} without a scale: add "
@@ -395,16 +461,16 @@ class TgcpTraining(Trainable):
     def select(self, fields: dict[str, np.ndarray], rng: np.random.Generator) -> np.ndarray:
         """Keep every slot but a ``standstill_keep`` share of the :meth:`staying` ones: ~32 %
         of the expert's slots (red lights, queues), which otherwise teach "standing means
-        staying"; of those, with ``far_keep`` < 1, only that share where no lead car is
-        within ``near_gap``."""
+        staying"; of those, with ``far_keep`` < 1, only that share where the labelled
+        ``near_fact`` (a lead car's or a pedestrian's gap) is not within ``near_gap``."""
         staying = self.staying(fields)
         keep = ~staying | (rng.random(len(staying)) < self.cfg.standstill_keep)
         if self.cfg.far_keep == 1.0:
             return keep
-        if self._lead_column is None:
+        if self._near_column is None:
             raise ValueError("agent.far_keep needs the dataset's scene fact names: call "
                              "check(dataset) first")
-        near = fields["affordances"][:, self._lead_column] < self.cfg.near_gap
+        near = fields["affordances"][:, self._near_column] < self.cfg.near_gap
         return keep & (near | (rng.random(len(near)) < self.cfg.far_keep))
 
     def model(self) -> Any:
@@ -456,11 +522,12 @@ class TgcpTraining(Trainable):
                              f"fewer than n_future_ctrl * ctrl_stride = "
                              f"{net.n_future_ctrl * cfg.ctrl_stride}")
         if cfg.far_keep < 1.0:
-            if "lead_gap" not in dataset.affordances:
-                raise ValueError(f"agent.far_keep reads the scene fact lead_gap, which dataset "
-                                 f"{dataset.folder} lacks: collect it again with the expert "
-                                 "labelling, or set agent.far_keep=1")
-            self._lead_column = dataset.affordances.index("lead_gap")
+            if cfg.near_fact not in dataset.affordances:
+                raise ValueError(f"agent.far_keep reads the scene fact {cfg.near_fact} "
+                                 f"(agent.near_fact), which dataset {dataset.folder} lacks "
+                                 f"(it has {dataset.affordances or 'none'}): collect it again "
+                                 "with the expert labelling, or set agent.far_keep=1")
+            self._near_column = dataset.affordances.index(cfg.near_fact)
         if net.affordances:
             missing = [a for a in net.affordances if a not in dataset.affordances]
             if missing:

@@ -1,0 +1,35 @@
+"""Join scene-fact heads trained on one frozen tgcp trunk into one checkpoint.
+
+    python scripts/join_fact_heads.py OUT_DIR RUN_DIR:FACT,FACT RUN_DIR:FACT ...
+
+writes OUT_DIR/model.pt with one head per RUN_DIR (its model.pt), each kept for the facts
+named, and OUT_DIR/recipe.json with each head's training recipe; install it with
+scripts/install_checkpoint.py as a trained run.
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+from tocd_bench_plugins.agents.tgcp import join_head_checkpoints
+
+
+def main(out: str, *parts: str) -> None:
+    pairs = []
+    for part in parts:
+        run, sep, facts = part.partition(":")
+        if not sep or not facts:
+            raise SystemExit(f"error: {part!r} is not RUN_DIR:FACT[,FACT...]")
+        pairs.append((str(Path(run) / "model.pt"), tuple(facts.split(","))))
+    command = " ".join(["python scripts/join_fact_heads.py", out, *parts])
+    try:
+        print(f"joined {join_head_checkpoints(pairs, out, command)}")
+    except ValueError as exc:  # a missing, corrupt or mismatched checkpoint
+        raise SystemExit(f"error: {exc}") from None
+
+
+if __name__ == "__main__":
+    if len(sys.argv) < 3:
+        raise SystemExit(__doc__)
+    main(*sys.argv[1:])
