@@ -95,32 +95,9 @@ wait $b
     train.val_data=data/val "${common[@]}" "${head[@]}" agent.far_keep=0.1 train.out=${r}tgcp_gap
 .venv/bin/python scripts/join_fact_heads.py ${r}tgcp_heads \
   ${r}tgcp_guard:light_distance,light_stop ${r}tgcp_gap:lead_gap
-
-crowd=(world.n_pedestrians=60 world.ped_cross_rate=0.1)
-driver="{name:tgcp,checkpoint:${r}tgcp_heads/model.pt,optimize:false"
-set_of ${tag}ped_a 14 "$driver}" "${crowd[@]}" & a=$!
-set_of ${tag}ped_b 15 "$driver,brake_speed:0.2}" "${crowd[@]}" & b=$!
-wait $a
-wait $b
-set_of ped_c 16 '{name:expert}' "${crowd[@]}" & a=$!
-set_of ${tag}ped_d 17 "$driver}" & b=$!
-wait $a
-wait $b
-[ -f ${d}ped_val/manifest.json ] ||
-  $tb collect collect.episodes=16 collect.max_slots=600 collect.seed=1 "${crowd[@]}" \
-    'collect.towns=[test_town05,test_town06,test_town07,test_town08]' 'collect.routes=[0,4]' \
-    collect.out=${d}ped_val "collect.dagger.driver=$driver}" progress=false
-[ -f ${r}tgcp_ped/model.pt ] ||
-  $tb train agent=tgcp "train.data=[${d}ped_a,${d}ped_b,data/ped_c,${d}ped_d]" \
-    train.val_data=${d}ped_val "${common[@]}" "${head[@]}" 'agent.net.affordances=[ped_gap]' \
-    agent.affordance_scales.ped_gap=10 agent.far_keep=0.1 agent.near_fact=ped_gap \
-    agent.near_gap=10 train.epochs=4 train.out=${r}tgcp_ped
-.venv/bin/python scripts/join_fact_heads.py ${r}tgcp_guards \
-  ${r}tgcp_guard:light_distance,light_stop ${r}tgcp_gap:lead_gap ${r}tgcp_ped:ped_gap
 [ -n "$tag" ] && exit 0
-.venv/bin/python scripts/install_checkpoint.py runs/tgcp_guards \
+.venv/bin/python scripts/install_checkpoint.py runs/tgcp_heads \
   plugins/agents/checkpoints/tgcp.pt scripts/train_tgcp.sh
 cp runs/tgcp/curves.png docs/learning/tgcp_curves.png
 cp runs/tgcp_guard/curves.png docs/learning/tgcp_guard_curves.png
 cp runs/tgcp_gap/curves.png docs/learning/tgcp_gap_curves.png
-cp runs/tgcp_ped/curves.png docs/learning/tgcp_ped_curves.png

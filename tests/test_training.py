@@ -688,8 +688,8 @@ def test_act_fuses_the_branches_into_a_valid_action(trained) -> None:
 
 def test_the_optimised_network_acts_as_the_eager_one(trained) -> None:
     """By default the agent runs its network traced, frozen and optimised, on the current
-    control step alone: the waypoints, branch commands and facts of the eager network's
-    full forward, to float rounding."""
+    control step alone: the waypoints and branch commands of the eager network, and the
+    current step of its full forward, to float rounding."""
     fast = TgcpAgent(TgcpConfig(checkpoint=str(trained.model)))
     eager = TgcpAgent(TgcpConfig(checkpoint=str(trained.model), optimize=False))
     rng = np.random.default_rng(3)
@@ -711,9 +711,9 @@ def test_the_optimised_network_acts_as_the_eager_one(trained) -> None:
         full, now = net(*inputs), net(*inputs, future=False)
     assert now["alpha"].shape[1] == 1 and full["alpha"].shape[1] == 1 + SMALL.n_future_ctrl
     for key in ("waypoints", "speed"):
-        assert torch.equal(full[key], now[key])
-    assert torch.equal(full["alpha"][:, :1], now["alpha"])
-    assert torch.equal(full["beta"][:, :1], now["beta"])
+        torch.testing.assert_close(full[key], now[key], rtol=1e-6, atol=1e-6)
+    torch.testing.assert_close(full["alpha"][:, :1], now["alpha"], rtol=1e-6, atol=1e-6)
+    torch.testing.assert_close(full["beta"][:, :1], now["beta"], rtol=1e-6, atol=1e-6)
 
 
 def test_blend_weights_and_clips() -> None:
@@ -770,13 +770,12 @@ def test_shipped_checkpoint_loads_with_its_recipe() -> None:
     assert beside.is_file(), f"no recipe beside {SHIPPED}"
     shipped_recipe = json.loads(beside.read_text())
     assert shipped_recipe["script"] == "scripts/train_tgcp.sh"
-    # three heads on the frozen trunk of the last DAgger round, one per guard: the trunk is
-    # what the default training config makes (same meta without the heads), every guard on
-    assert set(agent._guard) == {"light_stop", "light_distance", "lead_gap", "ped_gap"}
+    # two heads on the frozen trunk of the last DAgger round, one per guard: the trunk is
+    # what the default training config makes (same meta without the heads), both guards on
+    assert set(agent._guard) == {"light_stop", "light_distance", "lead_gap"}
     assert shipped_recipe["command"].startswith("python scripts/join_fact_heads.py")
     heads = shipped_recipe["heads"]
-    assert [h["facts"] for h in heads] == [["light_distance", "light_stop"], ["lead_gap"],
-                                           ["ped_gap"]]
+    assert [h["facts"] for h in heads] == [["light_distance", "light_stop"], ["lead_gap"]]
     assert len({h["recipe"]["init"]["digest"] for h in heads}) == 1
     scales = checkpoint.load(SHIPPED, "agent", "tgcp")["meta"]["affordance_scales"]
     guarded = TgcpConfig(net=cfg, affordance_scales={**TgcpConfig().affordance_scales, **scales})

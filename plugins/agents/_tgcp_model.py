@@ -349,8 +349,9 @@ class TgcpNet(nn.Module):
     def forward(self, image: torch.Tensor, speed: torch.Tensor, command: torch.Tensor,
                 target_point: torch.Tensor, future: bool = True) -> dict[str, torch.Tensor]:
         """``future=False`` decodes the current control step only (``alpha``, ``beta`` and
-        ``ctrl_features`` of length 1): what an agent acting now reads, the same values,
-        without the future steps that only training's loss needs."""
+        ``ctrl_features`` of length 1): what an agent acting now reads, without the future
+        steps that only training's loss needs. The same values to float rounding (an
+        elementwise kernel may round the last bit by the length of what it maps)."""
         cfg = self.cfg
         expected = (3 * cfg.frames, cfg.image_height, cfg.image_width)
         if image.dim() != 4 or tuple(image.shape[1:]) != expected:
@@ -439,10 +440,9 @@ def optimized_for_inference(net: TgcpNet, image_shape: tuple[int, int, int]) -> 
     with warnings.catch_warnings(), torch.no_grad():
         # the input checks are Python branches the trace drops: the caller's inputs are valid
         warnings.simplefilter("ignore", torch.jit.TracerWarning)
-        # torch 2.13 points to torch.compile instead, which needs a C++ toolchain and
-        # compiles in every worker process; this pass (pinned torch) needs neither
-        warnings.filterwarnings("ignore", "`torch.jit.optimize_for_inference` is deprecated",
-                                DeprecationWarning)
+        # torch 2.13 deprecates torch.jit for torch.compile, which needs a C++ toolchain and
+        # compiles in every worker process; the pinned torch runs this pass, needing neither
+        warnings.filterwarnings("ignore", r"`torch\.jit\.\w+` is deprecated", DeprecationWarning)
         traced = torch.jit.trace(ActingNet(net).eval(), example, check_trace=False)
         return torch.jit.optimize_for_inference(torch.jit.freeze(traced))
 
