@@ -243,7 +243,7 @@ class TgcpAgent(Agent):
                              f"{net_cfg.image_width}: {TRAIN_HINT} on frames of this size")
         m = obs.measurements
         with torch.inference_mode():
-            waypoints, alpha, beta, facts = self._acting(
+            waypoints, alpha, beta, predicted = self._acting(
                 torch.from_numpy(self._stacked(image)).permute(2, 0, 1)[None],
                 torch.tensor([m.speed], dtype=torch.float32),
                 torch.tensor([int(m.command)], dtype=torch.int64),
@@ -256,7 +256,7 @@ class TgcpAgent(Agent):
         self.last_output = {"waypoints": waypoints, "traj": traj, "ctrl": control,
                             "turning": self.turning(traj)}
         if self._guard:
-            row = facts[0].tolist()
+            row = predicted[0].tolist()
             facts = {name: row[i] * scale for name, (i, scale) in self._guard.items()}
             self.last_output["facts"] = facts
             rule = self.guard_brakes(facts, float(m.speed))
