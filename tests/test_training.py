@@ -11,6 +11,8 @@ import copy
 import csv
 import json
 import shutil
+import subprocess
+import sys
 from dataclasses import asdict, replace
 from pathlib import Path
 from types import SimpleNamespace
@@ -34,7 +36,6 @@ from tocd_bench_plugins.agents.tgcp import (  # noqa: E402
     TgcpConfig,
     TgcpTraining,
     fold_batch_norm,
-    join_head_checkpoints,
 )
 from tocd_bench_plugins.agents.tgcp import __version__ as tgcp_version  # noqa: E402
 
@@ -412,8 +413,25 @@ def test_heads_trained_alone_on_one_trunk_join_into_a_checkpoint_with_both_guard
                      "train.lr=3e-3", "train.log_every=2", *extra, f"train.out={runs[i]}",
                      f"hydra.run.dir={tmp_path / f'job{i}'}"]) == 0
     light, gap = (str(r / training.MODEL) for r in runs)
-    model = join_head_checkpoints([(light, ("light_distance", "light_stop")),
-                                   (gap, ("lead_gap",))], tmp_path / "joined", "test")
+    # the recipe's two scripts: join, then install with each head's datasets
+    joined = tmp_path / "joined"
+    script = Path(__file__).resolve().parents[1] / "scripts"
+    subprocess.run([sys.executable, script / "join_fact_heads.py", joined,
+                    f"{runs[0]}:light_distance,light_stop", f"{runs[1]}:lead_gap"], check=True)
+    model = joined / training.MODEL
+    subprocess.run([sys.executable, script / "install_checkpoint.py", joined,
+                    tmp_path / "installed.pt", "test.sh"], check=True)
+    installed = json.loads((tmp_path / "installed.json").read_text())
+    for head in installed["heads"]:
+        assert head["recipe"]["collect"]["train"]["content_hash"] == \
+            Dataset(data.train).content_hash
+        assert head["recipe"]["init"]["recipe"]["dataset"]["content_hash"] == \
+            Dataset(data.train).content_hash
+    bad = subprocess.run([sys.executable, script / "join_fact_heads.py", tmp_path / "bad",
+                          f"{runs[0]}:lead_gap", f"{tmp_path}:lead_gap"], capture_output=True,
+                         text=True)
+    assert bad.returncode != 0 and bad.stderr.strip().splitlines() == [
+        f"error: checkpoint {tmp_path / training.MODEL} not found"]
     blob = checkpoint.load(model, "agent", "tgcp")
     assert list(blob["meta"]["net"]["affordances"]) == ["light_distance", "light_stop", "lead_gap"]
     assert list(blob["meta"]["net"]["affordance_heads"]) == [2, 1]

@@ -96,14 +96,21 @@ def load(path: str | os.PathLike[str], kind: str, plugin: str,
     if (blob.get("kind"), blob.get("plugin")) != (kind, plugin):
         raise CheckpointError(f"checkpoint {path} is for {blob.get('kind')} "
                               f"{blob.get('plugin')!r}, not {kind} {plugin!r}{fix}")
-    got = blob.get("meta")
-    if not isinstance(got, dict) or not isinstance(blob.get("state_dict"), dict):
+    if not isinstance(blob.get("meta"), dict) or not isinstance(blob.get("state_dict"), dict):
         raise CheckpointError(f"checkpoint {path} lacks its meta or state_dict{fix}")
-    for key, want in (meta or {}).items():
+    check_meta(blob, path, meta or {}, hint)
+    return blob
+
+
+def check_meta(blob: dict[str, Any], path: str | os.PathLike[str], meta: dict[str, Any],
+               hint: str = "") -> None:
+    """One-line :class:`CheckpointError` unless the keys of ``meta`` equal those of the
+    loaded checkpoint ``blob`` (others are not compared)."""
+    got, fix = blob["meta"], f"; {hint}" if hint else ""
+    for key, want in meta.items():
         if plain(got.get(key)) != plain(want):
             raise CheckpointError(f"checkpoint {path} was made with {key}={got.get(key)!r}, "
                                   f"this config needs {want!r}{fix}")
-    return blob
 
 
 def load_weights(model: Any, blob: dict[str, Any], path: str | os.PathLike[str],
@@ -120,12 +127,15 @@ def load_weights(model: Any, blob: dict[str, Any], path: str | os.PathLike[str],
 def load_model(path: str | os.PathLike[str], kind: str, plugin: str,
                build: Callable[[dict[str, Any]], Any], meta: dict[str, Any] | None = None,
                hint: str = "") -> Any:
-    """:func:`load`, then ``build(checkpoint meta)`` -> model and :func:`load_weights`.
+    """:func:`load`, then :func:`build_model`."""
+    return build_model(load(path, kind, plugin, meta, hint), path, build, hint)
 
-    A ``build`` that raises ``KeyError``, ``TypeError`` or ``ValueError`` on the meta gives
-    a one-line :class:`CheckpointError` too.
-    """
-    blob = load(path, kind, plugin, meta, hint)
+
+def build_model(blob: dict[str, Any], path: str | os.PathLike[str],
+                build: Callable[[dict[str, Any]], Any], hint: str = "") -> Any:
+    """``build(meta)`` -> model of a loaded checkpoint ``blob``, then :func:`load_weights`;
+    a ``build`` that raises ``KeyError``, ``TypeError`` or ``ValueError`` on the meta gives
+    a one-line :class:`CheckpointError`."""
     try:
         model = build(blob["meta"])
     except (KeyError, TypeError, ValueError) as exc:

@@ -329,23 +329,6 @@ class TgcpNet(nn.Module):
                     module.eval()
         return self
 
-    def _pixels(self, image: torch.Tensor) -> torch.Tensor:
-        cfg = self.cfg
-        expected = (3 * cfg.frames, cfg.image_height, cfg.image_width)
-        if image.dim() != 4 or tuple(image.shape[1:]) != expected:
-            raise ValueError(f"image shape {tuple(image.shape)} != [B, {expected[0]}, "
-                             f"{cfg.image_height}, {cfg.image_width}]")
-        return image.float() / 255.0 if image.dtype == torch.uint8 else image.float()
-
-    def map_facts(self, image: torch.Tensor) -> torch.Tensor:
-        """The scene facts of a head on the encoder map (``affordance_source`` map) alone:
-        [B, len(affordances)] from ``image`` as :meth:`forward` takes it. The branches do
-        not run, so training such a head on a frozen trunk costs the encoder and the head."""
-        if self.affordance_head is None or self.cfg.affordance_source != "map":
-            raise ValueError("map_facts needs a scene-fact head on the encoder map: set "
-                             "affordances and affordance_source=map")
-        return self.affordance_head(self.encoder(self._pixels(image))[0])
-
     def forward(self, image: torch.Tensor, speed: torch.Tensor, command: torch.Tensor,
                 target_point: torch.Tensor, future: bool = True) -> dict[str, torch.Tensor]:
         """``future=False`` decodes the current control step only (``alpha``, ``beta`` and
@@ -432,7 +415,8 @@ def optimized_for_inference(net: TgcpNet, image_shape: tuple[int, int, int]) -> 
     """:class:`ActingNet` of ``net`` (eval mode) traced at batch 1 on frames of
     ``image_shape`` [C, H, W] (uint8), frozen and optimised for inference: weights become
     constants, conv + ReLU fuse, the convs run as oneDNN kernels where torch has them. The
-    same outputs to float rounding (~1e-6), in about half the time per slot at batch 1."""
+    same outputs to float rounding (about 1e-5 on the shipped checkpoint), in about 3/4 of
+    the eager agent's time per slot at batch 1 (docs/learning)."""
     import warnings
 
     example = (torch.zeros((1, *image_shape), dtype=torch.uint8), torch.zeros(1),

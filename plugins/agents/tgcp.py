@@ -376,9 +376,8 @@ def join_head_checkpoints(parts: list[tuple[str, tuple[str, ...]]], out: str | P
         raise checkpoint.CheckpointError(f"checkpoints {[p for p, _ in parts]} differ in "
                                          f"(waypoint_stride, ctrl_stride) {sorted(strides)}: "
                                          "join heads of one trunk")
-    nets = [checkpoint.load_model(path, "agent", "tgcp",
-                                  lambda meta: TgcpNet(TgcpNetConfig(**meta["net"])))
-            for path, _ in parts]
+    nets = [checkpoint.build_model(blob, path, lambda meta: TgcpNet(TgcpNetConfig(**meta["net"])))
+            for (path, _), blob in zip(parts, blobs, strict=True)]
     joined = join_fact_heads([(net, tuple(facts)) for net, (_, facts) in zip(nets, parts,
                                                                             strict=True)])
     scales = {f: blob["meta"]["affordance_scales"][f]
@@ -487,14 +486,17 @@ class TgcpTraining(Trainable):
         facts and source) or starts fresh."""
         from tocd_bench import checkpoint
 
-        if not self.cfg.train_head_only or checkpoint.load(
-                path, self.kind, self.plugin)["meta"]["net"].get("affordances"):
+        if not self.cfg.train_head_only:
             return super().init_weights(model, path)
+        hint = ("agent.train_head_only starts from a checkpoint of the same sizes, with the "
+                "same scene-fact head or none")
+        blob = checkpoint.load(path, self.kind, self.plugin, hint=hint)
+        if blob["meta"]["net"].get("affordances"):  # the same head: it goes on from there
+            checkpoint.check_meta(blob, path, self.meta(), hint)
+            return checkpoint.load_weights(model, blob, path, hint)
         trunk = replace(self.cfg, net=replace(self.cfg.net, affordances=(),
                                               affordance_source="features"))
-        blob = checkpoint.load(path, self.kind, self.plugin, _meta(trunk),
-                               hint="agent.train_head_only starts from a checkpoint of the "
-                                    "same sizes, with the same scene-fact head or none")
+        checkpoint.check_meta(blob, path, _meta(trunk), hint)
         missing, unexpected = model.load_state_dict(blob["state_dict"], strict=False)
         stray = unexpected + [k for k in missing if not k.startswith("affordance_head.")]
         if stray:
