@@ -2,9 +2,10 @@
 
     python scripts/join_fact_heads.py OUT_DIR RUN_DIR:FACT,FACT RUN_DIR:FACT ...
 
-writes OUT_DIR/model.pt with one head per RUN_DIR (its model.pt), each kept for the facts
-named, and OUT_DIR/recipe.json with each head's training recipe; install it with
-scripts/install_checkpoint.py as a trained run.
+writes OUT_DIR/model.pt with the heads of each RUN_DIR's model.pt that predict a fact named
+there, each kept for those facts (a RUN_DIR may be an earlier join), and OUT_DIR/recipe.json
+with each part's training recipe; install it with scripts/install_checkpoint.py as a
+trained run.
 """
 
 from __future__ import annotations

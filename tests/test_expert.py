@@ -174,7 +174,7 @@ def test_plan_reports_the_scene_facts_it_read():
     agent = expert()
     agent.reset(route)
     assert agent.affordances == ("light_distance", "light_stop", "lead_gap", "lead_speed",
-                                 "ped_gap")
+                                 "ped_gap", "yield_gap")
     agent.act(observe(privileged(route, car, 0, actors=[lead, walker], lights=lights,
                                  route_lights=[(line, 4)])))
     facts = dict(zip(agent.affordances, agent.last_plan.affordances.tolist(), strict=True))
@@ -183,13 +183,14 @@ def test_plan_reports_the_scene_facts_it_read():
     assert facts["lead_gap"] == pytest.approx(lead_x - 4.5 / 2 - EGO_LEN / 2, abs=0.05)
     assert facts["lead_speed"] == pytest.approx(2.0, abs=1e-6)
     assert facts["ped_gap"] == pytest.approx(30.0 - 0.5 / 2 - EGO_LEN / 2, abs=0.05)
+    assert facts["yield_gap"] == facts["ped_gap"]  # a walker in the path is one to stop for
     # a green light is still the next light, but not one to stop for; no lead: the horizon
     lights[4].state = "green"
     agent.act(observe(privileged(route, car, 1, lights=lights, route_lights=[(line, 4)])))
     facts = dict(zip(agent.affordances, agent.last_plan.affordances.tolist(), strict=True))
     assert facts["light_stop"] == 0.0 and facts["light_distance"] < line
     assert (facts["lead_gap"], facts["lead_speed"]) == (agent.cfg.horizon, 0.0)
-    assert facts["ped_gap"] == agent.cfg.horizon
+    assert facts["ped_gap"] == facts["yield_gap"] == agent.cfg.horizon
 
 
 def test_lead_stands_plans_from_the_gap_alone():
@@ -237,10 +238,14 @@ def test_yields_to_crossing_pedestrian():
     ped_v = np.array([0.0, -1.2])
     agent = expert()
     agent.reset(route)
-    clearance = []
+    clearance, yield_gap, ped_gap, xs = [], [], [], []
     for t in range(400):
         walker = ActorState(9, "pedestrian", ped.copy(), -math.pi / 2, ped_v, 0.5, 0.5)
+        xs.append(car.pos[0])
         car.step(agent.act(observe(privileged(route, car, t, actors=[walker]))))
+        facts = dict(zip(agent.affordances, agent.last_plan.affordances.tolist(), strict=True))
+        yield_gap.append(facts["yield_gap"])
+        ped_gap.append(facts["ped_gap"])
         ped += ped_v * TAU
         # pedestrian-to-ego-footprint distance (axis-aligned ego on a straight road)
         dx = max(abs(ped[0] - car.pos[0]) - EGO_LEN / 2, 0.0)
@@ -248,6 +253,16 @@ def test_yields_to_crossing_pedestrian():
         clearance.append(math.hypot(dx, dy))
     assert min(clearance) > 1.0
     assert car.pos[0] > 60.0  # drove on once the pedestrian had crossed
+    # yield_gap names the walker from the decision to yield, before it is in the path, until
+    # it has crossed; then nothing is left to stop for
+    horizon = agent.cfg.horizon
+    first_yield = next(t for t, g in enumerate(yield_gap) if g < horizon)
+    first_in_path = next(t for t, g in enumerate(ped_gap) if g < horizon)
+    assert first_yield < first_in_path - 20  # a second or more earlier
+    assert yield_gap[first_yield] == pytest.approx(30.0 - 0.25 - EGO_LEN / 2 - xs[first_yield],
+                                                   abs=0.1)  # bumper to the walker's edge
+    assert all(g < horizon for g in yield_gap[first_yield:first_in_path])
+    assert yield_gap[-1] == horizon
 
 
 def test_passes_in_front_of_a_pedestrian_still_far_from_its_lane():

@@ -388,9 +388,10 @@ def test_a_head_trained_alone_on_a_frozen_checkpoint_guards_its_driving(
         (["train", *NET, *FAST, "agent.train_head_only=true", f"train.data={data.train}",
           f"train.init={trained.model}", "train.max_steps=1"],
          "agent.train_head_only trains a scene-fact head"),
-        (["train", *NET, *FAST, "agent.train_head_only=true", "agent.net.affordances=[light_stop]",
-          "agent.net.affordance_source=map", f"train.data={data.train}",
-          f"train.init={out / training.MODEL}", "train.max_steps=1"],
+        (["train", *NET, "agent.net.feature_dim=24", *FAST, "agent.train_head_only=true",
+          "agent.net.affordances=[light_stop]", "agent.net.affordance_source=map",
+          f"train.data={data.train}", f"train.init={out / training.MODEL}",
+          "train.max_steps=1"],
          f"checkpoint {out / training.MODEL} was made with net="),
     ]
     for i, (argv, message) in enumerate(cases):
@@ -466,12 +467,32 @@ def test_heads_trained_alone_on_one_trunk_join_into_a_checkpoint_with_both_guard
         shifted.encoder.net[0].weight.add_(1.0)
     with pytest.raises(ValueError, match="part 1 has another trunk than part 0"):
         join_fact_heads([(net(light), ("light_stop",)), (shifted, ("lead_gap",))])
-    with pytest.raises(ValueError, match="part 1 must have one scene-fact head"):
+    with pytest.raises(ValueError, match="part 1 must have scene-fact heads"):
         join_fact_heads([(net(light), ("light_stop",)), (net(trained.model), ("lead_gap",))])
     with pytest.raises(ValueError, match="the parts name a fact twice"):
         join_fact_heads([(net(light), ("lead_gap",)), (net(gap), ("lead_gap",))])
     with pytest.raises(ValueError, match=r"part 0 names \['colour'\]"):
         join_fact_heads([(net(light), ("colour",))])
+
+    # a third head, trained on the joined checkpoint (its heads left out), joins with a
+    # choice of the joined heads' facts; each head's rows as its part computed them
+    third = tmp_path / "third"
+    assert main(["train", *NET, *FAST, "agent.train_head_only=true",
+                 "agent.net.affordances=[yield_gap]", "agent.net.affordance_source=map",
+                 f"train.data={data.train}", f"train.init={model}", "train.batch_size=8",
+                 "train.max_steps=2", "train.log_every=1", f"train.out={third}",
+                 f"hydra.run.dir={tmp_path / 'job3'}"]) == 0
+    start, got = _state(model), _state(third / training.MODEL)
+    assert all(torch.equal(v, got[k]) for k, v in start.items()
+               if not k.startswith("affordance_head."))
+    three = join_fact_heads([(net(model), ("light_stop", "lead_gap")),
+                             (net(third / training.MODEL), ("yield_gap",))])
+    assert (three.cfg.affordances, three.cfg.affordance_heads) == (
+        ("light_stop", "lead_gap", "yield_gap"), (1, 1, 1))
+    with torch.no_grad():
+        t, y = three(*x), net(third / training.MODEL)(*x)
+    torch.testing.assert_close(t["affordances"], torch.cat(
+        [j["affordances"][:, 1:], y["affordances"]], 1))
 
 
 @pytest.mark.parametrize(("stop", "distance", "speed", "brakes"), [
@@ -502,6 +523,18 @@ def test_guard_brakes_for_a_lead_car_or_a_pedestrian_in_reach(gap, speed, rule) 
     assert _agent().guard_brakes(facts, speed) == rule
     walker = {"lead_gap": 50.0, "ped_gap": gap}
     assert _agent().guard_brakes(walker, speed) == (rule and "ped")
+
+
+@pytest.mark.parametrize(("gap", "speed", "rule"), [
+    (2.9, 0.0, "yield"),  # the light's reach, 3 m at a standstill: the expert waits 3 m short
+    (3.1, 0.0, None),
+    (8.9, 6.0, "yield"),  # 3 + 36 / 6 = 9 m at 6 m/s
+    (9.1, 6.0, None),
+])
+def test_guard_yields_to_an_actor_in_reach(gap, speed, rule) -> None:
+    """yield_gap within the light guard's 3 m + v^2 / (2 * 3 m/s^2), whatever the lead car
+    does."""
+    assert _agent().guard_brakes({"lead_gap": 50.0, "yield_gap": gap}, speed) == rule
 
 
 def test_fine_tuning_on_a_union_of_datasets(data, trained, tmp_path) -> None:

@@ -432,12 +432,13 @@ def optimized_for_inference(net: TgcpNet, image_shape: tuple[int, int, int]) -> 
 
 
 def join_fact_heads(parts: list[tuple[TgcpNet, tuple[str, ...]]]) -> TgcpNet:
-    """One network with a head per part, each predicting the facts named for it.
+    """One network with a head per head of the parts kept, each predicting the facts named.
 
-    Every part is a network with one scene-fact head and the same trunk (each weight
-    outside the heads equal: heads trained on one frozen trunk); part i's head keeps the
-    output rows of its named facts. The result has the facts in the order named
-    (``affordances``) and one head per part (``affordance_heads``): its outputs equal the
+    Every part is a network with scene-fact heads (one, or several joined before) and the
+    same trunk (each weight outside the heads equal: heads trained on one frozen trunk); of
+    each part's heads, those predicting a named fact keep the output rows of the named
+    facts, the others are left out. The result has the facts in the order the heads are
+    kept (``affordances``), a head each (``affordance_heads``): its outputs equal the
     parts' for those facts, and everything else equals the trunk's.
     """
     if not parts:
@@ -450,15 +451,15 @@ def join_fact_heads(parts: list[tuple[TgcpNet, tuple[str, ...]]]) -> TgcpNet:
     shared, state, names, sizes = trunk(first), {}, [], []
     for i, (net, facts) in enumerate(parts):
         cfg = net.cfg
-        if net.affordance_head is None or cfg.affordance_heads or cfg.affordance_inputs:
-            raise ValueError(f"part {i} must have one scene-fact head that feeds nothing "
-                             "(affordances set, affordance_heads empty, affordance_inputs off)")
+        if net.affordance_head is None or cfg.affordance_inputs:
+            raise ValueError(f"part {i} must have scene-fact heads that feed nothing "
+                             "(affordances set, affordance_inputs off)")
         if cfg.affordance_source != first.cfg.affordance_source:
             raise ValueError(f"part {i} reads {cfg.affordance_source}, part 0 "
                              f"{first.cfg.affordance_source}: heads of one network share it")
         absent = [f for f in facts if f not in cfg.affordances]
         if not facts or absent:
-            raise ValueError(f"part {i} names {list(facts)}; its head predicts "
+            raise ValueError(f"part {i} names {list(facts)}; its heads predict "
                              f"{list(cfg.affordances)}")
         own = trunk(net)
         differ = [k for k in shared if k not in own or not torch.equal(own[k], shared[k])]
@@ -466,13 +467,22 @@ def join_fact_heads(parts: list[tuple[TgcpNet, tuple[str, ...]]]) -> TgcpNet:
             raise ValueError(f"part {i} has another trunk than part 0 (at "
                              f"{(differ or sorted(own.keys() ^ shared.keys()))[0]}): join heads "
                              "trained on the same frozen trunk")
-        rows = [list(cfg.affordances).index(f) for f in facts]
-        head = {k: v.clone() for k, v in net.affordance_head.state_dict().items()}
-        *_, out_w, out_b = head  # the output layer: its weight and bias come last
-        head[out_w], head[out_b] = head[out_w][rows], head[out_b][rows]
-        state.update({f"affordance_head.heads.{len(sizes)}.{k}": v for k, v in head.items()})
-        names += facts
-        sizes.append(len(facts))
+        heads = (list(net.affordance_head.heads) if cfg.affordance_heads
+                 else [net.affordance_head])
+        start = 0
+        for head_net, n in zip(heads, cfg.affordance_heads or (len(cfg.affordances),),
+                               strict=True):
+            own_facts = cfg.affordances[start:start + n]
+            start += n
+            rows = [j for j, f in enumerate(own_facts) if f in facts]
+            if not rows:
+                continue
+            head = {k: v.clone() for k, v in head_net.state_dict().items()}
+            *_, out_w, out_b = head  # the output layer: its weight and bias come last
+            head[out_w], head[out_b] = head[out_w][rows], head[out_b][rows]
+            state.update({f"affordance_head.heads.{len(sizes)}.{k}": v for k, v in head.items()})
+            names += [own_facts[j] for j in rows]
+            sizes.append(len(rows))
     if len(set(names)) != len(names):
         raise ValueError(f"the parts name a fact twice: {names}")
     joined = TgcpNet(replace(first.cfg, affordances=tuple(names), affordance_heads=tuple(sizes)))

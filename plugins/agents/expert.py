@@ -52,8 +52,12 @@ _EPS = 1e-6
 #   a yellow it can stop for), else 0; lead_gap [m]: bumper to bumper, along the route, to
 #   the nearest moving vehicle in the path now (the horizon if none); lead_speed [m/s]: that
 #   vehicle's speed along the route (0 if none); ped_gap [m]: front bumper, along the route,
-#   to the nearest pedestrian in the path now (the horizon if none)
-AFFORDANCES = ("light_distance", "light_stop", "lead_gap", "lead_speed", "ped_gap")
+#   to the nearest pedestrian in the path now (the horizon if none); yield_gap [m]: front
+#   bumper, along the route, to the nearest actor the expert stops for that is not a car it
+#   follows: a pedestrian in the path now, or an actor it yields to before it crosses the
+#   path (the horizon if none), so the fact goes on while a walker it waited for crosses
+AFFORDANCES = ("light_distance", "light_stop", "lead_gap", "lead_speed", "ped_gap",
+               "yield_gap")
 
 
 @dataclass
@@ -318,7 +322,7 @@ class ExpertAgent(Agent):
         v2cap, why = r.caps(cruise2)
         v2cap, why = v2cap[i0:i1], why[i0:i1]  # views: `_profile` copies before writing
         cons: list[tuple[float, float, str]] = []  # (s_c [m], v_c [m/s], reason)
-        self._scene = [cfg.horizon, 0.0, cfg.horizon, 0.0, cfg.horizon]  # AFFORDANCES
+        self._scene = [cfg.horizon, 0.0, cfg.horizon, 0.0, cfg.horizon, cfg.horizon]
         self._light_constraints(p, s_ego, speed, half_len, cons)
         if p.actors:
             crossings: list[_Crossing] = []
@@ -464,6 +468,7 @@ class ExpertAgent(Agent):
             if kind[i] == "pedestrian":
                 cons.append((float(rear[i, 0]) - cfg.pedestrian_margin, 0.0, "pedestrian"))
                 self._scene[4] = min(self._scene[4], float(rear[i, 0]) - s_ego)
+                self._scene[5] = min(self._scene[5], self._scene[4])
                 continue
             # follow a vehicle at its speed along the route (as if standing with lead_stands);
             # parked cars stand still
@@ -519,6 +524,7 @@ class ExpertAgent(Agent):
             if speed * speed > 2.0 * cfg.commit_decel * max(room, 0.0) and t_clear < c.t_in:
                 continue  # too late to stop short of it, early enough to pass in front
             cons.append((c.stop_at, 0.0, c.label))
+            self._scene[5] = min(self._scene[5], c.touch - s_ego)
 
     def _travel_time(self, s_ego: float, speed: float, ws: np.ndarray, v2prof: np.ndarray,
                      s_to: float) -> float:

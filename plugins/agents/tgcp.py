@@ -18,8 +18,9 @@ other's throttle into a car that stands still. A checkpoint whose scene-fact hea
 ``light_stop`` and ``light_distance`` (the shipped one: heads on the frozen encoder map)
 also guards the fused command: it brakes fully where a head says the expert stops for the
 next light and its stop line is in braking reach, and, with a head of its own for
-``lead_gap`` (or ``ped_gap``), where the car (pedestrian) ahead is within braking reach
-(``guard_*``). The agent is not
+``lead_gap`` (or ``ped_gap``), where the car (pedestrian) ahead is within braking reach,
+and for ``yield_gap``, where an actor the expert would stop for (a walker in or crossing
+the path) is (``guard_*``). The agent is not
 delay-aware (the paper's TGCP row): it acts for the current slot on the frame it received,
 however old. A network trained on stacked frames (``net.frames`` > 1) also gets the frames
 it received ``net.frame_stride``, 2 ``net.frame_stride``, ... frames before (its first
@@ -99,6 +100,11 @@ class TgcpConfig(PluginConfig):
     # pedestrian guard: the same for a pedestrian in the path (the head's ped_gap), with the
     # gap guard's reach; null: on when a separate head predicts ped_gap
     guard_ped: bool | None = None
+    # yield guard: brake once the head's yield_gap (to a walker in the path or an actor the
+    # expert yields to before it crosses) is within the light guard's reach, a planned stop
+    # as at a stop line (the expert stops 3 m short at 2.5 m/s^2); null: on when a separate
+    # head predicts yield_gap
+    guard_yield: bool | None = None
     # training: network sizes, label sampling, loss weights (run time uses the checkpoint's)
     standstill_keep: float = 0.05  # share of "standing and staying" slots trained on
     # share of the slots trained on whose labelled near_fact (a distance) is not within
@@ -117,7 +123,7 @@ class TgcpConfig(PluginConfig):
     # min(value, scale) / scale, so each squared error is of order one (light_stop is 0 or 1)
     affordance_scales: dict[str, float] = field(default_factory=lambda: {
         "light_distance": 50.0, "light_stop": 1.0, "lead_gap": 50.0, "lead_speed": 10.0,
-        "ped_gap": 50.0})
+        "ped_gap": 50.0, "yield_gap": 50.0})
 
 
 @dataclass(frozen=True)
@@ -288,18 +294,22 @@ class TgcpAgent(Agent):
         ``light``: the predicted ``light_stop`` says the expert stops for the next light,
         and its ``light_distance`` [m] is within ``guard_margin`` + v^2 / (2 ``guard_decel``);
         ``gap``: the predicted ``lead_gap`` [m] is within ``guard_gap_margin`` +
-        v^2 / (2 ``guard_gap_decel``); ``ped``: the predicted ``ped_gap`` is, the same reach.
-        Each rule acts only when ``facts`` holds what it reads.
+        v^2 / (2 ``guard_gap_decel``); ``ped``: the predicted ``ped_gap`` is, the same reach;
+        ``yield``: the predicted ``yield_gap`` is within the light's reach. Each rule acts
+        only when ``facts`` holds what it reads.
         """
         cfg, v2 = self.cfg, speed * speed
+        planned = cfg.guard_margin + v2 / (2.0 * cfg.guard_decel)
         if ("light_stop" in facts and facts["light_stop"] > cfg.guard_stop_p
-                and facts["light_distance"] < cfg.guard_margin + v2 / (2.0 * cfg.guard_decel)):
+                and facts["light_distance"] < planned):
             return "light"
         reach = cfg.guard_gap_margin + v2 / (2.0 * cfg.guard_gap_decel)
         if "lead_gap" in facts and facts["lead_gap"] < reach:
             return "gap"
         if "ped_gap" in facts and facts["ped_gap"] < reach:
             return "ped"
+        if "yield_gap" in facts and facts["yield_gap"] < planned:
+            return "yield"
         return None
 
     def _guard_facts(self, named: tuple[str, ...], separate: bool
@@ -308,7 +318,8 @@ class TgcpAgent(Agent):
         ``separate``: the facts come from more than one head."""
         rules = {"guard_light": (self.cfg.guard_light, ("light_stop", "light_distance"), True),
                  "guard_gap": (self.cfg.guard_gap, ("lead_gap",), separate),
-                 "guard_ped": (self.cfg.guard_ped, ("ped_gap",), separate)}
+                 "guard_ped": (self.cfg.guard_ped, ("ped_gap",), separate),
+                 "guard_yield": (self.cfg.guard_yield, ("yield_gap",), separate)}
         read: list[str] = []
         for option, (setting, want, auto) in rules.items():
             if setting is False or (setting is None and not (auto and set(want) <= set(named))):
@@ -360,9 +371,10 @@ class TgcpAgent(Agent):
 
 def join_head_checkpoints(parts: list[tuple[str, tuple[str, ...]]], out: str | Path,
                           command: str) -> Path:
-    """Write one tgcp checkpoint with a scene-fact head per part: ``parts`` are (checkpoint,
-    facts) pairs of heads trained on the same frozen trunk (``agent.train_head_only``), each
-    kept for the facts named (:func:`~tocd_bench_plugins.agents._tgcp_model.join_fact_heads`).
+    """Write one tgcp checkpoint with the scene-fact heads of the parts: ``parts`` are
+    (checkpoint, facts) pairs of heads trained on the same frozen trunk
+    (``agent.train_head_only``, or an earlier join of such), each head kept for the facts
+    named (:func:`~tocd_bench_plugins.agents._tgcp_model.join_fact_heads`).
     ``out`` is a run folder: ``model.pt`` and ``recipe.json``, whose ``heads`` hold each
     part's facts, checkpoint and training recipe; ``command`` is the line that made it."""
     from tocd_bench_plugins.agents._tgcp_model import TgcpNet, join_fact_heads
@@ -481,23 +493,29 @@ class TgcpTraining(Trainable):
         return net
 
     def init_weights(self, model: Any, path: Path) -> None:
-        """As the trainer's, but with ``train_head_only`` from a checkpoint with or without
-        the head: its trunk must match, and the head goes on from its weights (the same
-        facts and source) or starts fresh."""
+        """As the trainer's, but with ``train_head_only`` from a checkpoint with any
+        scene-fact heads or none: its trunk must match; a head with the same facts, source
+        and split goes on from its weights, any other starts fresh (the checkpoint's heads
+        are left out, so a new head can be trained on the shipped checkpoint)."""
         from tocd_bench import checkpoint
 
         if not self.cfg.train_head_only:
             return super().init_weights(model, path)
-        hint = ("agent.train_head_only starts from a checkpoint of the same sizes, with the "
-                "same scene-fact head or none")
+        hint = ("agent.train_head_only starts from a checkpoint of the same sizes, with any "
+                "scene-fact heads or none")
         blob = checkpoint.load(path, self.kind, self.plugin, hint=hint)
-        if blob["meta"]["net"].get("affordances"):  # the same head: it goes on from there
-            checkpoint.check_meta(blob, path, self.meta(), hint)
-            return checkpoint.load_weights(model, blob, path, hint)
+        if checkpoint.plain(blob["meta"]) == checkpoint.plain(self.meta()):
+            return checkpoint.load_weights(model, blob, path, hint)  # the same head goes on
         trunk = replace(self.cfg, net=replace(self.cfg.net, affordances=(),
+                                              affordance_heads=(),
                                               affordance_source="features"))
-        checkpoint.check_meta(blob, path, _meta(trunk), hint)
-        missing, unexpected = model.load_state_dict(blob["state_dict"], strict=False)
+        heads = ("affordances", "affordance_heads", "affordance_source")
+        net = {k: v for k, v in blob["meta"]["net"].items() if k not in heads}
+        checkpoint.check_meta({**blob, "meta": {**blob["meta"], "net": net}}, path,
+                              _meta(trunk), hint)
+        state = {k: v for k, v in blob["state_dict"].items()
+                 if not k.startswith("affordance_head.")}
+        missing, unexpected = model.load_state_dict(state, strict=False)
         stray = unexpected + [k for k in missing if not k.startswith("affordance_head.")]
         if stray:
             raise checkpoint.CheckpointError(f"checkpoint {path} does not fit the network "
