@@ -432,7 +432,7 @@ def optimized_for_inference(net: TgcpNet, image_shape: tuple[int, int, int]) -> 
 
 
 def join_fact_heads(parts: list[tuple[TgcpNet, tuple[str, ...]]]) -> TgcpNet:
-    """One network with a head per head of the parts kept, each predicting the facts named.
+    """One network with the parts' heads that predict a named fact, each cut to those facts.
 
     Every part is a network with scene-fact heads (one, or several joined before) and the
     same trunk (each weight outside the heads equal: heads trained on one frozen trunk); of

@@ -322,7 +322,7 @@ class ExpertAgent(Agent):
         v2cap, why = r.caps(cruise2)
         v2cap, why = v2cap[i0:i1], why[i0:i1]  # views: `_profile` copies before writing
         cons: list[tuple[float, float, str]] = []  # (s_c [m], v_c [m/s], reason)
-        self._scene = [cfg.horizon, 0.0, cfg.horizon, 0.0, cfg.horizon, cfg.horizon]
+        self._scene = [cfg.horizon, 0.0, cfg.horizon, 0.0, cfg.horizon, cfg.horizon]  # AFFORDANCES
         self._light_constraints(p, s_ego, speed, half_len, cons)
         if p.actors:
             crossings: list[_Crossing] = []
