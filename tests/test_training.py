@@ -485,14 +485,25 @@ def test_heads_trained_alone_on_one_trunk_join_into_a_checkpoint_with_both_guard
     start, got = _state(model), _state(third / training.MODEL)
     assert all(torch.equal(v, got[k]) for k, v in start.items()
                if not k.startswith("affordance_head."))
-    three = join_fact_heads([(net(model), ("light_stop", "lead_gap")),
-                             (net(third / training.MODEL), ("yield_gap",))])
+    subprocess.run([sys.executable, script / "join_fact_heads.py", tmp_path / "three",
+                    f"{joined}:light_stop,lead_gap", f"{third}:yield_gap"], check=True)
+    subprocess.run([sys.executable, script / "install_checkpoint.py", tmp_path / "three",
+                    tmp_path / "three.pt", "test.sh"], check=True)
+    nested = json.loads((tmp_path / "three.json").read_text())["heads"][0]["recipe"]["heads"]
+    assert [h["recipe"]["collect"]["train"]["content_hash"] for h in nested] == \
+        [Dataset(data.train).content_hash] * 2  # a joined part's heads keep their datasets
+    three = net(tmp_path / "three" / training.MODEL)
     assert (three.cfg.affordances, three.cfg.affordance_heads) == (
         ("light_stop", "lead_gap", "yield_gap"), (1, 1, 1))
     with torch.no_grad():
         t, y = three(*x), net(third / training.MODEL)(*x)
     torch.testing.assert_close(t["affordances"], torch.cat(
         [j["affordances"][:, 1:], y["affordances"]], 1))
+    # its own head for yield_gap turns the yield guard on (the light guard, without
+    # light_distance, stays off)
+    yielding = TgcpAgent(TgcpConfig(checkpoint=str(tmp_path / "three" / training.MODEL)))
+    yielding.act(_obs(rng, 2.0, 4))
+    assert set(yielding.last_output["facts"]) == {"lead_gap", "yield_gap"}
 
 
 @pytest.mark.parametrize(("stop", "distance", "speed", "brakes"), [
