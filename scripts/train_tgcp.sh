@@ -31,7 +31,7 @@ bash scripts/collect_expert_data.sh
 tb=.venv/bin/tocd-bench
 tag=${1:+${1}_}
 shift $(($# > 0 ? 1 : 0))
-common=(train.val_batches=60 train.log_every=50 "$@")
+common=(train.val_batches=60 train.log_every=50 train.precision=bf16 "$@")
 
 dagger() {  # name seed driver-settings
   [ -f "data/$tag$1/manifest.json" ] ||

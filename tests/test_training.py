@@ -154,6 +154,29 @@ def test_loss_goes_down(trained) -> None:
     assert val[-1] < val[0], val
 
 
+def test_bf16_autocast_trains_like_fp32_and_keeps_fp32_weights(data, trained,
+                                                               tmp_path) -> None:
+    """The `trained` run again with the forward passes under bf16 autocast: its first
+    logged losses (steps 1-5, same seed and batches) track the fp32 run's, it learns, and
+    what it saves is fp32 weights with the precision in the recipe."""
+    out = tmp_path / "bf16"
+    assert main(["train", *NET, *FAST, f"train.data={data.train}", f"train.val_data={data.val}",
+                 "train.batch_size=8", "train.epochs=4", "train.max_steps=60", "train.lr=3e-3",
+                 "train.warmup_steps=5", "train.log_every=5", "train.val_every=25",
+                 "train.precision=bf16", f"train.out={out}",
+                 f"hydra.run.dir={tmp_path / 'job'}"]) == 0
+    fp32 = [r for r in _rows(trained.out) if r["split"] == "train"]
+    bf16 = [r for r in _rows(out) if r["split"] == "train"]
+    assert float(bf16[0]["wp"]) == pytest.approx(float(fp32[0]["wp"]), rel=0.05)
+    assert float(bf16[0]["total"]) != float(fp32[0]["total"])  # it did run in bf16
+    val = [float(r["total"]) for r in _rows(out) if r["split"] == "val"]
+    assert val[-1] < val[0], val
+    state = _state(out / training.MODEL)
+    assert {v.dtype for v in state.values() if v.is_floating_point()} == {torch.float32}
+    recipe = json.loads((out / training.RECIPE).read_text())
+    assert recipe["train_config"]["precision"] == "bf16"
+
+
 def test_learning_rate_schedule() -> None:
     tc = TrainConfig(lr=1e-3, warmup_steps=4, min_lr_ratio=0.1)
     lrs = [training.lr_at(s, 20, tc) for s in range(25)]
@@ -220,6 +243,8 @@ def test_train_errors_are_one_line(sandbox, capsys, data, trained, tmp_path) -> 
         (["train", *FAST], "train.data is not set"),
         (["train", *FAST, f"train.data={empty}"], f"no dataset at {empty}"),
         (["train", *FAST, "train.data=x", "train.batch_size=0"], "train.batch_size must be >= 1"),
+        (["train", *FAST, "train.data=x", "train.precision=fp16"],
+         "train.precision must be one of fp32, bf16, got 'fp16'"),
         (["train", *FAST, f"train.data={data.train}"], "agent.net expects 96x256"),
         (["train", *net, f"train.data={data.train}", "train.batch_size=1000"],
          "fewer than one batch"),

@@ -110,6 +110,26 @@ def check_config(tc: TrainConfig) -> None:
         raise ValueError(f"train.max_steps must be >= 1 or null, got {tc.max_steps}")
     if not tc.lr > 0 or tc.weight_decay < 0 or tc.warmup_steps < 0:
         raise ValueError("train.lr must be > 0, train.weight_decay and warmup_steps >= 0")
+    if tc.precision not in PRECISIONS:
+        raise ValueError(f"train.precision must be one of {', '.join(PRECISIONS)}, got "
+                         f"{tc.precision!r}")
+
+
+PRECISIONS = ("fp32", "bf16")
+
+
+def _float_outputs(module: Any, inputs: Any, output: Any) -> Any:
+    """Forward hook: the model's floating outputs back in fp32, so that a loss computed under
+    bf16 autocast (log-densities, sums over a batch) runs in fp32."""
+    import torch
+
+    if isinstance(output, torch.Tensor):
+        return output.float() if output.is_floating_point() else output
+    if isinstance(output, dict):
+        return {k: _float_outputs(module, inputs, v) for k, v in output.items()}
+    if isinstance(output, (tuple, list)):
+        return type(output)(_float_outputs(module, inputs, v) for v in output)
+    return output
 
 
 def lr_at(step: int, total: int, tc: TrainConfig) -> float:
@@ -177,6 +197,9 @@ class Trainer:
             torch.set_num_threads(int(tc.threads))
         torch.manual_seed(tc.seed)
         self.model = trainable.model()
+        self.autocast = tc.precision == "bf16"
+        if self.autocast:
+            self.model.register_forward_hook(_float_outputs)
         self.opt = torch.optim.AdamW(self.model.parameters(), lr=tc.lr,
                                      weight_decay=tc.weight_decay)
         self.selection = self._select()
@@ -318,7 +341,8 @@ class Trainer:
                 lr = lr_at(self.step, self.total, tc)
                 for group in self.opt.param_groups:
                     group["lr"] = lr
-                terms = self.t.loss(self.model, batch)
+                with torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.autocast):
+                    terms = self.t.loss(self.model, batch)
                 loss = terms["total"]
                 if not torch.isfinite(loss):
                     raise FloatingPointError(f"loss is {float(loss)} at step {self.step}: lower "
