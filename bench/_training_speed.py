@@ -2,7 +2,8 @@
 
 Baseline: reading batches alone (:meth:`Dataset.batches`: shard hash, PNG decode); compute:
 the loss + AdamW step on one batch held in memory; pipeline: streaming with the trainer's
-prefetch thread, i.e. what a training run sustains.
+prefetch thread, i.e. what a training run sustains. Compute and pipeline in fp32 and under
+bf16 autocast (``train.precision``), fp32 the baseline of bf16.
 """
 
 from __future__ import annotations
@@ -13,39 +14,44 @@ import time
 import torch
 
 from tocd_bench.dataset import Dataset
-from tocd_bench.training import Trainable, prefetch
+from tocd_bench.training import PRECISIONS, Trainable, float_outputs, prefetch
 
 
 def training_speed(label: str, trainable: Trainable, data: Dataset, steps: int,
                    batch_size: int) -> None:
-    """Print the three rates [samples/s] of ``steps`` steps of batch ``batch_size``."""
-    torch.manual_seed(0)
-    model = trainable.model().train()
-    opt = torch.optim.AdamW(model.parameters(), lr=1e-4)
-
-    def step(batch: dict) -> None:
-        loss = trainable.loss(model, batch)["total"]
-        opt.zero_grad(set_to_none=True)
-        loss.backward()
-        opt.step()
-
+    """Print the rates [samples/s] of ``steps`` steps of batch ``batch_size``, in fp32 and
+    with ``train.precision=bf16`` (bfloat16 autocast; fast where the CPU has AVX512_BF16)."""
     t0 = time.perf_counter()
     source = data.batches(batch_size, shuffle=True, mix=8, history=trainable.history)
     batches = list(itertools.islice(source, steps))
     read = len(batches) * batch_size / (time.perf_counter() - t0)
-    step(batches[0])  # warm-up
-    t0 = time.perf_counter()
-    for _ in range(steps):
-        step(batches[0])
-    compute = steps * batch_size / (time.perf_counter() - t0)
-    t0 = time.perf_counter()
-    source = prefetch(data.batches(batch_size, shuffle=True, seed=1, mix=8, drop_last=True,
-                                   history=trainable.history))
-    for batch in itertools.islice(source, steps):
-        step(batch)
-    pipeline = steps * batch_size / (time.perf_counter() - t0)
     print(f"{label} training, batch {batch_size}, {steps} steps, {torch.get_num_threads()} "
           "thread(s):")
     print(f"  baseline batch reading      : {read:6.0f} samples/s")
-    print(f"  compute (batch in memory)   : {compute:6.0f} samples/s")
-    print(f"  pipeline (streamed)         : {pipeline:6.0f} samples/s")
+    for precision in PRECISIONS:
+        torch.manual_seed(0)
+        model = trainable.model().train()
+        if precision == "bf16":
+            model.register_forward_hook(float_outputs)
+        opt = torch.optim.AdamW(model.parameters(), lr=1e-4)
+
+        def step(batch: dict, model=model, opt=opt, bf16=precision == "bf16") -> None:
+            with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+                loss = trainable.loss(model, batch)["total"]
+            opt.zero_grad(set_to_none=True)
+            loss.backward()
+            opt.step()
+
+        step(batches[0])  # warm-up
+        t0 = time.perf_counter()
+        for _ in range(steps):
+            step(batches[0])
+        compute = steps * batch_size / (time.perf_counter() - t0)
+        t0 = time.perf_counter()
+        source = prefetch(data.batches(batch_size, shuffle=True, seed=1, mix=8, drop_last=True,
+                                       history=trainable.history))
+        for batch in itertools.islice(source, steps):
+            step(batch)
+        pipeline = steps * batch_size / (time.perf_counter() - t0)
+        print(f"  {precision} compute (batch in memory): {compute:6.0f} samples/s")
+        print(f"  {precision} pipeline (streamed)      : {pipeline:6.0f} samples/s")

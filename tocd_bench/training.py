@@ -118,7 +118,7 @@ def check_config(tc: TrainConfig) -> None:
 PRECISIONS = ("fp32", "bf16")
 
 
-def _float_outputs(module: Any, inputs: Any, output: Any) -> Any:
+def float_outputs(module: Any, inputs: Any, output: Any) -> Any:
     """Forward hook: the model's floating outputs back in fp32, so that a loss computed under
     bf16 autocast (log-densities, sums over a batch) runs in fp32."""
     import torch
@@ -126,9 +126,9 @@ def _float_outputs(module: Any, inputs: Any, output: Any) -> Any:
     if isinstance(output, torch.Tensor):
         return output.float() if output.is_floating_point() else output
     if isinstance(output, dict):
-        return {k: _float_outputs(module, inputs, v) for k, v in output.items()}
+        return {k: float_outputs(module, inputs, v) for k, v in output.items()}
     if isinstance(output, (tuple, list)):
-        return type(output)(_float_outputs(module, inputs, v) for v in output)
+        return type(output)(float_outputs(module, inputs, v) for v in output)
     return output
 
 
@@ -199,7 +199,7 @@ class Trainer:
         self.model = trainable.model()
         self.autocast = tc.precision == "bf16"
         if self.autocast:
-            self.model.register_forward_hook(_float_outputs)
+            self.model.register_forward_hook(float_outputs)
         self.opt = torch.optim.AdamW(self.model.parameters(), lr=tc.lr,
                                      weight_decay=tc.weight_decay)
         self.selection = self._select()
