@@ -148,10 +148,10 @@ def decode_image(data: np.ndarray | bytes) -> np.ndarray:
     """PNG bytes -> ``[H, W, 3]`` uint8 RGB frame."""
     import cv2
 
-    bgr = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
-    if bgr is None:
+    rgb = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR_RGB)
+    if rgb is None:
         raise ValueError("not a PNG frame")
-    return np.ascontiguousarray(bgr[:, :, ::-1])
+    return rgb
 
 
 def _sha256(data: bytes) -> str:

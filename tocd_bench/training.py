@@ -1,7 +1,7 @@
 """``tocd-bench train``: fit a plugin's model on a collected dataset.
 
-The core owns the loop: streaming batches (a prefetch thread decodes frames while
-PyTorch computes), AdamW with linear warm-up and cosine decay, gradient clipping,
+The core owns the loop: streaming batches (between steps, or read ahead by a thread
+while PyTorch computes), AdamW with linear warm-up and cosine decay, gradient clipping,
 validation on a held-out set, resumable checkpoints, loss curves (CSV and PNG) and
 progress. What is trained, and how a batch becomes a loss, comes from the plugin:
 its :meth:`~tocd_bench.base.Plugin.trainable` returns a :class:`Trainable`. The core
@@ -103,6 +103,8 @@ def check_config(tc: TrainConfig) -> None:
     for key in ("epochs", "batch_size", "log_every", "val_every", "mix"):
         if getattr(tc, key) < 1:
             raise ValueError(f"train.{key} must be >= 1, got {getattr(tc, key)}")
+    if tc.prefetch < 0:
+        raise ValueError(f"train.prefetch must be >= 0, got {tc.prefetch}")
     if tc.resume and tc.init:
         raise ValueError("train.resume and train.init are exclusive: resume continues a run, "
                          "init starts a new one from its weights")
@@ -291,14 +293,15 @@ class Trainer:
     # ---------------------------------------------------------------- loop
 
     def _batches(self) -> Iterator[dict[str, np.ndarray]]:
-        """Training batches from the current step on (epoch e shuffles with seed + e)."""
+        """Training batches from the current step on (epoch e shuffles with seed + e), read
+        ``train.prefetch`` batches ahead by a thread, or between steps."""
         tc = self.tc
         epoch, skip = divmod(self.step, self.per_epoch)
         while True:
             source = self.data.batches(tc.batch_size, shuffle=True, seed=tc.seed * 1000 + epoch,
                                        mix=tc.mix, drop_last=True, skip=skip * tc.batch_size,
                                        selection=self.selection, history=self.t.history)
-            yield from prefetch(source)
+            yield from prefetch(source, tc.prefetch) if tc.prefetch else source
             epoch, skip = epoch + 1, 0
 
     def validate(self) -> dict[str, float]:

@@ -177,6 +177,8 @@ class TrainConfig:
     min_lr_ratio: float = 0.05  # cosine decays to lr * this
     grad_clip: float = 1.0  # max global gradient norm; 0: off
     mix: int = 8  # shards shuffled together (memory: their encoded frames)
+    prefetch: int = 0  # batches a thread reads ahead; 0: read between steps (on 2 cores
+    # a reading thread slows the step's threads by more than the reading takes)
     log_every: int = 25  # [steps] training rows in curves.csv
     val_every: int = 500  # [steps] validation (and checkpoint) period
     val_batches: int | None = 40  # cap on validation batches; null: the whole set
