@@ -1,9 +1,10 @@
 """Training throughput of a :class:`~tocd_bench.training.Trainable`, shared by the benches.
 
 Baseline: reading batches alone (:meth:`Dataset.batches`: shard hash, PNG decode); compute:
-the loss + AdamW step on one batch held in memory; pipeline: streaming with the trainer's
-prefetch thread, i.e. what a training run sustains. Compute and pipeline in fp32 and under
-bf16 autocast (``train.precision``), fp32 the baseline of bf16.
+the loss + AdamW step on one batch held in memory; streamed: what a training run sustains,
+the batches read between steps (``train.prefetch=0``) or by a thread 4 batches ahead
+(``train.prefetch=4``). Compute and streaming in fp32 and under bf16 autocast
+(``train.precision``), fp32 the baseline of bf16.
 """
 
 from __future__ import annotations
@@ -14,7 +15,7 @@ import time
 import torch
 
 from tocd_bench.dataset import Dataset
-from tocd_bench.training import PRECISIONS, Trainable, float_outputs, prefetch
+from tocd_bench.training import PRECISIONS, Trainable, forward_precision, prefetch
 
 
 def training_speed(label: str, trainable: Trainable, data: Dataset, steps: int,
@@ -27,16 +28,15 @@ def training_speed(label: str, trainable: Trainable, data: Dataset, steps: int,
     read = len(batches) * batch_size / (time.perf_counter() - t0)
     print(f"{label} training, batch {batch_size}, {steps} steps, {torch.get_num_threads()} "
           "thread(s):")
-    print(f"  baseline batch reading      : {read:6.0f} samples/s")
+    print(f"  baseline batch reading              : {read:6.0f} samples/s")
     for precision in PRECISIONS:
         torch.manual_seed(0)
         model = trainable.model().train()
-        if precision == "bf16":
-            model.register_forward_hook(float_outputs)
+        forward_context = forward_precision(model, precision)
         opt = torch.optim.AdamW(model.parameters(), lr=1e-4)
 
-        def step(batch: dict, model=model, opt=opt, bf16=precision == "bf16") -> None:
-            with torch.autocast("cpu", dtype=torch.bfloat16, enabled=bf16):
+        def step(batch: dict, model=model, opt=opt, forward_context=forward_context) -> None:
+            with forward_context():
                 loss = trainable.loss(model, batch)["total"]
             opt.zero_grad(set_to_none=True)
             loss.backward()
@@ -47,11 +47,13 @@ def training_speed(label: str, trainable: Trainable, data: Dataset, steps: int,
         for _ in range(steps):
             step(batches[0])
         compute = steps * batch_size / (time.perf_counter() - t0)
-        t0 = time.perf_counter()
-        source = prefetch(data.batches(batch_size, shuffle=True, seed=1, mix=8, drop_last=True,
-                                       history=trainable.history))
-        for batch in itertools.islice(source, steps):
-            step(batch)
-        pipeline = steps * batch_size / (time.perf_counter() - t0)
-        print(f"  {precision} compute (batch in memory): {compute:6.0f} samples/s")
-        print(f"  {precision} pipeline (streamed)      : {pipeline:6.0f} samples/s")
+        print(f"  {precision} compute (batch in memory)    : {compute:6.0f} samples/s")
+        for ahead in (0, 4):
+            t0 = time.perf_counter()
+            source = data.batches(batch_size, shuffle=True, seed=1, mix=8, drop_last=True,
+                                  history=trainable.history)
+            for batch in itertools.islice(prefetch(source, ahead) if ahead else source, steps):
+                step(batch)
+            pipeline = steps * batch_size / (time.perf_counter() - t0)
+            how = "a thread reads ahead" if ahead else "read between steps"
+            print(f"  {precision} streamed, {how:20s}: {pipeline:6.0f} samples/s")

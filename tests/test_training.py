@@ -229,6 +229,22 @@ def test_resume_is_exact(data, tmp_path, monkeypatch) -> None:
     assert any(not torch.equal(a[k], v) for k, v in _state(half).items())
 
 
+def test_a_read_ahead_thread_trains_the_same_weights(data, tmp_path) -> None:
+    """``train.prefetch`` changes where batches are read (between steps, or by a thread
+    ahead), not which: both runs end on the same weights, crossing an epoch."""
+    common = [*NET, *FAST, f"train.data={data.train}", "train.batch_size=16", "train.epochs=2",
+              "train.max_steps=10", "train.lr=3e-3", "train.warmup_steps=2"]
+    for ahead in (0, 3):
+        assert main(["train", *common, f"train.prefetch={ahead}",
+                     f"train.out={tmp_path / str(ahead)}",
+                     f"hydra.run.dir={tmp_path / f'job{ahead}'}"]) == 0
+    a, b = _state(tmp_path / "0" / training.MODEL), _state(tmp_path / "3" / training.MODEL)
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    torch.manual_seed(0)  # the trainer's seed: the weights both runs started from
+    init = TgcpNet(SMALL).state_dict()
+    assert any(not torch.equal(a[k], v) for k, v in init.items())
+
+
 # ------------------------------------------------------------------ train errors
 
 
@@ -243,6 +259,7 @@ def test_train_errors_are_one_line(sandbox, capsys, data, trained, tmp_path) -> 
         (["train", *FAST], "train.data is not set"),
         (["train", *FAST, f"train.data={empty}"], f"no dataset at {empty}"),
         (["train", *FAST, "train.data=x", "train.batch_size=0"], "train.batch_size must be >= 1"),
+        (["train", *FAST, "train.data=x", "train.prefetch=-1"], "train.prefetch must be >= 0"),
         (["train", *FAST, "train.data=x", "train.precision=fp16"],
          "train.precision must be one of fp32, bf16, got 'fp16'"),
         (["train", *FAST, f"train.data={data.train}"], "agent.net expects 96x256"),

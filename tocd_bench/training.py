@@ -19,13 +19,15 @@ Outputs in ``train.out`` (default: the job's run dir)::
 from __future__ import annotations
 
 import abc
+import contextlib
 import dataclasses
+import functools
 import json
 import math
 import queue
 import threading
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -120,7 +122,7 @@ def check_config(tc: TrainConfig) -> None:
 PRECISIONS = ("fp32", "bf16")
 
 
-def float_outputs(module: Any, inputs: Any, output: Any) -> Any:
+def _float_outputs(module: Any, inputs: Any, output: Any) -> Any:
     """Forward hook: the model's floating outputs back in fp32, so that a loss computed under
     bf16 autocast (log-densities, sums over a batch) runs in fp32."""
     import torch
@@ -128,10 +130,23 @@ def float_outputs(module: Any, inputs: Any, output: Any) -> Any:
     if isinstance(output, torch.Tensor):
         return output.float() if output.is_floating_point() else output
     if isinstance(output, dict):
-        return {k: float_outputs(module, inputs, v) for k, v in output.items()}
+        return {k: _float_outputs(module, inputs, v) for k, v in output.items()}
     if isinstance(output, (tuple, list)):
-        return type(output)(float_outputs(module, inputs, v) for v in output)
+        return type(output)(_float_outputs(module, inputs, v) for v in output)
     return output
+
+
+def forward_precision(model: torch.nn.Module, precision: str
+                      ) -> Callable[[], contextlib.AbstractContextManager]:
+    """Set ``model`` up to train in ``precision`` (one of :data:`PRECISIONS`); returns the
+    context its training forward passes (and loss) run in: bf16 autocast with the outputs
+    cast back to fp32, or nothing for fp32."""
+    import torch
+
+    if precision == "bf16":
+        model.register_forward_hook(_float_outputs)
+        return functools.partial(torch.autocast, "cpu", dtype=torch.bfloat16)
+    return contextlib.nullcontext
 
 
 def lr_at(step: int, total: int, tc: TrainConfig) -> float:
@@ -199,9 +214,7 @@ class Trainer:
             torch.set_num_threads(int(tc.threads))
         torch.manual_seed(tc.seed)
         self.model = trainable.model()
-        self.autocast = tc.precision == "bf16"
-        if self.autocast:
-            self.model.register_forward_hook(float_outputs)
+        self.forward_context = forward_precision(self.model, tc.precision)
         self.opt = torch.optim.AdamW(self.model.parameters(), lr=tc.lr,
                                      weight_decay=tc.weight_decay)
         self.selection = self._select()
@@ -344,7 +357,7 @@ class Trainer:
                 lr = lr_at(self.step, self.total, tc)
                 for group in self.opt.param_groups:
                     group["lr"] = lr
-                with torch.autocast("cpu", dtype=torch.bfloat16, enabled=self.autocast):
+                with self.forward_context():
                     terms = self.t.loss(self.model, batch)
                 loss = terms["total"]
                 if not torch.isfinite(loss):
