@@ -25,13 +25,17 @@
 # on-policy sets go to runs/TAG_* and data/TAG_*, and nothing is installed:
 #   bash scripts/train_tgcp.sh TAG 'agent.net.affordances=[light_stop]' &&
 #     tocd-bench run agent=tgcp agent.checkpoint=runs/TAG_tgcp/model.pt eval.workers=2
+# e.g. the whole recipe in bf16 (38.4 min of optimiser steps on 2 Zen 4 cores; the fp32 one
+# took 56.1 min, measured on two machines;
+# it drove worse in its one run, docs/learning "The recipe in bf16"):
+#   bash scripts/train_tgcp.sh bf16 train.precision=bf16
 set -euo pipefail
 cd "$(dirname "$0")/.."
 bash scripts/collect_expert_data.sh
 tb=.venv/bin/tocd-bench
 tag=${1:+${1}_}
 shift $(($# > 0 ? 1 : 0))
-common=(train.val_batches=60 train.log_every=50 train.precision=bf16 "$@")
+common=(train.val_batches=60 train.log_every=50 "$@")
 
 dagger() {  # name seed driver-settings
   [ -f "data/$tag$1/manifest.json" ] ||
@@ -98,6 +102,8 @@ wait $b
 [ -n "$tag" ] && exit 0
 .venv/bin/python scripts/install_checkpoint.py runs/tgcp_heads \
   plugins/agents/checkpoints/tgcp.pt scripts/train_tgcp.sh
+cp runs/tgcp_bc/curves.png docs/learning/tgcp_bc_curves.png
+cp runs/tgcp_dagger1/curves.png docs/learning/tgcp_dagger1_curves.png
 cp runs/tgcp/curves.png docs/learning/tgcp_curves.png
 cp runs/tgcp_guard/curves.png docs/learning/tgcp_guard_curves.png
 cp runs/tgcp_gap/curves.png docs/learning/tgcp_gap_curves.png
