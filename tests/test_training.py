@@ -272,6 +272,10 @@ def test_train_errors_are_one_line(sandbox, capsys, data, trained, tmp_path) -> 
           f"train.resume={trained.out / training.LAST}"], "resume with the same dataset"),
         (["train", *ok, f"train.resume={trained.out / training.LAST}"],
          "resume with the same train.* and agent.* settings"),
+        (["train", *NET, *FAST, f"train.data={data.train}", "train.batch_size=8",
+          "train.epochs=4", "train.max_steps=60", "train.lr=3e-3", "train.warmup_steps=5",
+          "train.precision=bf16", f"train.resume={trained.out / training.LAST}"],
+         "was trained with train.precision='fp32', this run has 'bf16'"),
     ]
     for i, (argv, message) in enumerate(cases):
         err = one_line_error(capsys, [*argv, f"hydra.run.dir=job{i}"])

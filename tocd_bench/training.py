@@ -50,7 +50,7 @@ LAST, MODEL, RECIPE, CURVES_CSV, CURVES_PNG = (
 # what fixes the optimisation trajectory: a resume must keep them (out, resume, val_*,
 # log_every, threads may change)
 RESUME_MUST_MATCH = ("target", "epochs", "max_steps", "batch_size", "lr", "weight_decay",
-                     "warmup_steps", "min_lr_ratio", "grad_clip", "mix", "seed")
+                     "warmup_steps", "min_lr_ratio", "grad_clip", "mix", "precision", "seed")
 
 
 class Trainable(abc.ABC):
