@@ -177,6 +177,23 @@ def test_bf16_autocast_trains_like_fp32_and_keeps_fp32_weights(data, trained,
     assert recipe["train_config"]["precision"] == "bf16"
 
 
+def test_bf16_forward_casts_back_to_fp32() -> None:
+    """Under :func:`training.forward_precision`'s bf16 context a layer computes in bf16 and
+    the model hands fp32 to the loss; the fp32 context leaves the forward pass as it is."""
+    torch.manual_seed(0)
+    x = torch.randn(4, 64)
+    exact = torch.nn.Linear(64, 8)
+    want = exact(x)
+    rounded = torch.nn.Linear(64, 8)
+    rounded.load_state_dict(exact.state_dict())
+    with training.forward_precision(rounded, "bf16")():
+        got = rounded(x)
+    assert got.dtype == torch.float32
+    assert not torch.equal(got, want) and torch.allclose(got, want, atol=0.1)
+    with training.forward_precision(exact, "fp32")():
+        assert torch.equal(exact(x), want)
+
+
 def test_learning_rate_schedule() -> None:
     tc = TrainConfig(lr=1e-3, warmup_steps=4, min_lr_ratio=0.1)
     lrs = [training.lr_at(s, 20, tc) for s in range(25)]
@@ -229,15 +246,25 @@ def test_resume_is_exact(data, tmp_path, monkeypatch) -> None:
     assert any(not torch.equal(a[k], v) for k, v in _state(half).items())
 
 
-def test_a_read_ahead_thread_trains_the_same_weights(data, tmp_path) -> None:
+def test_a_read_ahead_thread_trains_the_same_weights(data, tmp_path, monkeypatch) -> None:
     """``train.prefetch`` changes where batches are read (between steps, or by a thread
-    ahead), not which: both runs end on the same weights, crossing an epoch."""
+    ahead), not which: both runs end on the same weights, crossing an epoch, and only the
+    second reads through the thread, that many batches ahead."""
+    depths: list[int] = []
+    thread = training.prefetch
+
+    def spy(source, depth=4):
+        depths.append(depth)
+        return thread(source, depth)
+
+    monkeypatch.setattr(training, "prefetch", spy)
     common = [*NET, *FAST, f"train.data={data.train}", "train.batch_size=16", "train.epochs=2",
               "train.max_steps=10", "train.lr=3e-3", "train.warmup_steps=2"]
     for ahead in (0, 3):
         assert main(["train", *common, f"train.prefetch={ahead}",
                      f"train.out={tmp_path / str(ahead)}",
                      f"hydra.run.dir={tmp_path / f'job{ahead}'}"]) == 0
+        assert set(depths) == ({ahead} if ahead else set()), depths
     a, b = _state(tmp_path / "0" / training.MODEL), _state(tmp_path / "3" / training.MODEL)
     assert all(torch.equal(a[k], b[k]) for k in a)
     torch.manual_seed(0)  # the trainer's seed: the weights both runs started from

@@ -48,9 +48,10 @@ LAST, MODEL, RECIPE, CURVES_CSV, CURVES_PNG = (
 
 
 # what fixes the optimisation trajectory: a resume must keep them (out, resume, val_*,
-# log_every, threads may change)
+# log_every, threads, prefetch may change)
 RESUME_MUST_MATCH = ("target", "epochs", "max_steps", "batch_size", "lr", "weight_decay",
                      "warmup_steps", "min_lr_ratio", "grad_clip", "mix", "precision", "seed")
+PRECISIONS = ("fp32", "bf16")  # train.precision
 
 
 class Trainable(abc.ABC):
@@ -117,9 +118,6 @@ def check_config(tc: TrainConfig) -> None:
     if tc.precision not in PRECISIONS:
         raise ValueError(f"train.precision must be one of {', '.join(PRECISIONS)}, got "
                          f"{tc.precision!r}")
-
-
-PRECISIONS = ("fp32", "bf16")
 
 
 def _float_outputs(module: Any, inputs: Any, output: Any) -> Any:

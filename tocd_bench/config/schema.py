@@ -183,8 +183,9 @@ class TrainConfig:
     val_every: int = 500  # [steps] validation (and checkpoint) period
     val_batches: int | None = 40  # cap on validation batches; null: the whole set
     threads: int | None = None  # torch intra-op threads; null: torch's default
-    precision: str = "fp32"  # fp32, or bf16: training's forward passes under bfloat16
-    # autocast (weights, gradients, optimiser, loss and validation stay fp32)
+    precision: str = "fp32"  # fp32, or bf16: training's forward passes and loss under
+    # bfloat16 autocast, the model's outputs cast back to fp32 for the loss (weights,
+    # gradients, optimiser and validation stay fp32)
     seed: int = 0
     resume: str | None = None  # a last.pt to continue from
     init: str | None = None  # a model.pt / last.pt whose weights start a new run (fine-tuning)
