@@ -4,13 +4,17 @@ from __future__ import annotations
 
 import json
 import math
+import subprocess
+import sys
 import threading
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from tocd_bench.results import (
     RECORD_NAME,
+    SCHEMA,
     RecordError,
     ResultsNotFoundError,
     collect_versions,
@@ -162,3 +166,31 @@ def test_non_finite_values_are_recorded_as_strings(tmp_path):
     path = write_record(tmp_path, {"config": {"snr_db": float("nan")},
                                    "x": [np.float32("inf"), 1.0]})
     assert json.loads(path.read_text()) == {"config": {"snr_db": "nan"}, "x": ["inf", 1.0]}
+
+
+def test_paired_ds_pairs_episodes_by_their_identity(tmp_path):
+    """scripts/paired_ds.py: B - A per shared episode, in any order; one-run episodes left
+    out and counted; a missing record is a one-line error."""
+    def run(name: str, scores: dict[int, float]) -> Path:
+        episodes = [{"town": "t", "route": r, "weather": "w", "repetition": 0,
+                     "driving_score": ds, "slots": 100,
+                     "infractions": {"red_light": int(ds < 100)}} for r, ds in scores.items()]
+        path = tmp_path / f"{name}.json"
+        path.write_text(json.dumps({"schema": SCHEMA, "episodes": episodes}))
+        return path
+
+    a = run("a", {0: 100.0, 1: 70.0, 2: 50.0, 3: 80.0})
+    b = run("b", {2: 60.0, 1: 70.0, 0: 90.0, 4: 10.0})  # route 3 only in A, 4 only in B
+    script = Path(__file__).resolve().parents[1] / "scripts" / "paired_ds.py"
+    out = subprocess.run([sys.executable, script, a, b], capture_output=True, text=True,
+                         check=True).stdout.splitlines()
+    _, ci = mean_ci95([-10.0, 0.0, 10.0])
+    assert out[:3] == ["A: DS 73.3 ± " + f"{mean_ci95([100.0, 70.0, 50.0])[1]:.1f}",
+                       "B: DS 73.3 ± " + f"{mean_ci95([90.0, 70.0, 60.0])[1]:.1f}",
+                       f"B - A: +0.0 ± {ci:.1f} over 3 episodes (1 with the same slots and "
+                       "score; 2 in one run only)"]
+    assert out[3:] == ["  red_light: 2 -> 3"]
+    bad = subprocess.run([sys.executable, script, a, tmp_path / "none.json"],
+                         capture_output=True, text=True)
+    assert bad.returncode != 0 and len(bad.stderr.strip().splitlines()) == 1
+    assert "none.json" in bad.stderr

@@ -2,7 +2,11 @@
 
 from __future__ import annotations
 
+import json
 import math
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -392,3 +396,28 @@ def test_brake_lamps_change_frames_not_the_episode():
     np.testing.assert_array_equal(pose_off, pose_on)
     lit = _lamp_red(on) & ~_lamp_red(off)
     assert lit.any(axis=(1, 2)).mean() > 0.1  # a lead car with its lamps lit is often in view
+
+
+def test_infraction_places_reads_each_kinds_share_by_place(tmp_path):
+    """scripts/infraction_places.py: a collision in a bend, a red light at an intersection
+    and an unfinished route, each recomputed away from the record's scores."""
+    town = get_town("test_town05")
+    bend = town.nodes[int(np.flatnonzero(town.degree == 2)[0])].tolist()
+    crossing = town.nodes[int(np.flatnonzero(town.degree >= 3)[0])].tolist()
+
+    def episode(rc: float, kind: str, at: list[float], penalty: float) -> dict:
+        return {"town": "test_town05", "route_completion": rc, "driving_score": rc * penalty,
+                "infraction_list": [{"kind": kind, "position": at, "penalty": penalty}]}
+
+    record = tmp_path / "record.json"
+    record.write_text(json.dumps({"episodes": [
+        episode(100.0, "collision_vehicle", bend, 0.6),
+        episode(50.0, "red_light", crossing, 0.7)]}))
+    script = Path(__file__).resolve().parents[1] / "scripts" / "infraction_places.py"
+    out = subprocess.run([sys.executable, script, record], capture_output=True, text=True,
+                         check=True).stdout.splitlines()
+    rows = {tuple(line.split()[:2]): line.split()[-1] for line in out[2:]}
+    assert out[0] == "2 episodes, DS 47.5"  # (60 + 35) / 2
+    assert rows["collision_vehicle", "bend"] == "+20.00"  # (100 + 35) / 2 - 47.5
+    assert rows["red_light", "intersection"] == "+7.50"  # (60 + 50) / 2 - 47.5
+    assert rows["route", "completion"] == "+17.50"  # (60 + 70) / 2 - 47.5
