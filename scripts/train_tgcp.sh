@@ -27,7 +27,7 @@
 #     tocd-bench run agent=tgcp agent.checkpoint=runs/TAG_tgcp/model.pt eval.workers=2
 # e.g. the whole recipe in bf16 (38.4 min of optimiser steps on 2 Zen 4 cores; the fp32 one
 # took 56.1 min, measured on two machines;
-# it drove worse in its one run, docs/learning "The recipe in bf16"):
+# it drove worse in both its runs, DS 75.0 and 55.6, docs/learning "The recipe in bf16"):
 #   bash scripts/train_tgcp.sh bf16 train.precision=bf16
 set -euo pipefail
 cd "$(dirname "$0")/.."
