@@ -15,11 +15,12 @@ from __future__ import annotations
 
 import argparse
 import collections
-import json
 from typing import Any
 
 import numpy as np
 from tocd_bench_plugins.worlds.pymunk_town.towns import get_town
+
+from tocd_bench.results import RecordError, read_record
 
 MARGIN = 2.0  # [m] beyond the junction radius that still counts as inside
 
@@ -49,8 +50,13 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("record", help="record.json of a `tocd-bench run` on pymunk_town")
     args = parser.parse_args()
-    with open(args.record) as f:
-        episodes = json.load(f)["episodes"]
+    try:
+        episodes = read_record(args.record).get("episodes")
+    except RecordError as exc:
+        raise SystemExit(f"error: {exc}") from None
+    if not isinstance(episodes, list):
+        raise SystemExit(f"error: {args.record} holds no driving episodes: give the "
+                         "record.json of a `tocd-bench run` on pymunk_town")
     counts: collections.Counter[tuple[str, str]] = collections.Counter()
     for e in episodes:
         for i in e["infraction_list"]:

@@ -20,7 +20,15 @@ from tocd_bench.results import RecordError, mean_ci95, read_record
 KEY = ("town", "route", "weather", "repetition")
 
 
-def by_episode(record: dict[str, Any]) -> dict[tuple[Any, ...], dict[str, Any]]:
+def by_episode(path: str) -> dict[tuple[Any, ...], dict[str, Any]]:
+    """The driving episodes of the record at ``path``, by their identity."""
+    try:
+        record = read_record(path)
+    except RecordError as exc:
+        raise SystemExit(f"error: {exc}") from None
+    if not isinstance(record.get("episodes"), list):
+        raise SystemExit(f"error: {path} holds no driving episodes: give the record.json of "
+                         "a `tocd-bench run`")
     return {tuple(e[k] for k in KEY): e for e in record["episodes"]}
 
 
@@ -29,10 +37,7 @@ def main() -> None:
     parser.add_argument("a", help="record.json of the baseline run")
     parser.add_argument("b", help="record.json of the run compared with it")
     args = parser.parse_args()
-    try:
-        a, b = (by_episode(read_record(p)) for p in (args.a, args.b))
-    except RecordError as exc:
-        raise SystemExit(f"error: {exc}") from None
+    a, b = by_episode(args.a), by_episode(args.b)
     shared = sorted(set(a) & set(b))
     if not shared:
         raise SystemExit("error: the two runs share no episode: compare runs of one protocol")

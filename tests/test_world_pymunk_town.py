@@ -15,6 +15,7 @@ from tocd_bench_plugins.worlds.pymunk_town.routes import LANEFOLLOW, LEFT, RIGHT
 from tocd_bench_plugins.worlds.pymunk_town.towns import get_town
 
 from tocd_bench.base import Action, Observation
+from tocd_bench.results import SCHEMA
 
 EMPTY = {"n_vehicles": 0, "n_pedestrians": 0, "n_parked": 0}
 
@@ -410,7 +411,7 @@ def test_infraction_places_reads_each_kinds_share_by_place(tmp_path):
                 "infraction_list": [{"kind": kind, "position": at, "penalty": penalty}]}
 
     record = tmp_path / "record.json"
-    record.write_text(json.dumps({"episodes": [
+    record.write_text(json.dumps({"schema": SCHEMA, "episodes": [
         episode(100.0, "collision_vehicle", bend, 0.6),
         episode(50.0, "red_light", crossing, 0.7)]}))
     script = Path(__file__).resolve().parents[1] / "scripts" / "infraction_places.py"
@@ -421,3 +422,8 @@ def test_infraction_places_reads_each_kinds_share_by_place(tmp_path):
     assert rows["collision_vehicle", "bend"] == "+20.00"  # (100 + 35) / 2 - 47.5
     assert rows["red_light", "intersection"] == "+7.50"  # (60 + 50) / 2 - 47.5
     assert rows["route", "completion"] == "+17.50"  # (60 + 70) / 2 - 47.5
+    record.write_text(json.dumps({"schema": SCHEMA, "kind": "train"}))
+    bad = subprocess.run([sys.executable, script, record], capture_output=True, text=True)
+    assert bad.returncode != 0 and bad.stderr.strip().splitlines() == [
+        f"error: {record} holds no driving episodes: give the record.json of a `tocd-bench "
+        "run` on pymunk_town"]
