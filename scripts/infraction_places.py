@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 from tocd_bench_plugins.worlds.pymunk_town.towns import get_town
 
-from tocd_bench.results import RecordError, read_record
+from tocd_bench.results import RecordError, read_episodes
 
 MARGIN = 2.0  # [m] beyond the junction radius that still counts as inside
 
@@ -51,12 +51,9 @@ def main() -> None:
     parser.add_argument("record", help="record.json of a `tocd-bench run` on pymunk_town")
     args = parser.parse_args()
     try:
-        episodes = read_record(args.record).get("episodes")
+        episodes = read_episodes(args.record)
     except RecordError as exc:
         raise SystemExit(f"error: {exc}") from None
-    if not isinstance(episodes, list):
-        raise SystemExit(f"error: {args.record} holds no driving episodes: give the "
-                         "record.json of a `tocd-bench run` on pymunk_town")
     counts: collections.Counter[tuple[str, str]] = collections.Counter()
     for e in episodes:
         for i in e["infraction_list"]:

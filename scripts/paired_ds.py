@@ -2,10 +2,10 @@
 
 Two runs of the same protocol drive the same episodes (town, route, weather, repetition,
 hence the same seed), so their difference per episode removes the spread between episodes:
-the paired interval is much narrower than the two runs' own. Prints both means, the mean
-of B - A with its 95 % interval (Student t), how many episodes end alike (the same slots
-and score), and the infraction counts side by side. Episodes in only one run are left
-out and counted.
+for agents that drive alike the paired interval is much narrower than the two runs' own.
+Prints both means, the mean of B - A with its 95 % interval (Student t), how many
+episodes end alike (the same slots and score), and the infraction counts side by side.
+Episodes in only one run are left out and counted.
 
     .venv/bin/python scripts/paired_ds.py runs/base_full/record.json runs/other/record.json
 """
@@ -15,7 +15,7 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
-from tocd_bench.results import RecordError, mean_ci95, read_record
+from tocd_bench.results import RecordError, mean_ci95, read_episodes
 
 KEY = ("town", "route", "weather", "repetition")
 
@@ -23,13 +23,10 @@ KEY = ("town", "route", "weather", "repetition")
 def by_episode(path: str) -> dict[tuple[Any, ...], dict[str, Any]]:
     """The driving episodes of the record at ``path``, by their identity."""
     try:
-        record = read_record(path)
+        episodes = read_episodes(path)
     except RecordError as exc:
         raise SystemExit(f"error: {exc}") from None
-    if not isinstance(record.get("episodes"), list):
-        raise SystemExit(f"error: {path} holds no driving episodes: give the record.json of "
-                         "a `tocd-bench run`")
-    return {tuple(e[k] for k in KEY): e for e in record["episodes"]}
+    return {tuple(e[k] for k in KEY): e for e in episodes}
 
 
 def main() -> None:

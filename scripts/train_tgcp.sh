@@ -25,7 +25,7 @@
 # on-policy sets go to runs/TAG_* and data/TAG_*, and nothing is installed:
 #   bash scripts/train_tgcp.sh TAG 'agent.net.affordances=[light_stop]' &&
 #     tocd-bench run agent=tgcp agent.checkpoint=runs/TAG_tgcp/model.pt eval.workers=2
-# e.g. the whole recipe in bf16 (38.4 min of optimiser steps on 2 Zen 4 cores; the fp32 one
+# e.g. the whole recipe in bf16 (37.6-38.4 min of optimiser steps on 2 Zen 4 cores; the fp32 one
 # took 56.1 min, measured on two machines;
 # it drove worse in both its runs, DS 75.0 and 55.6, docs/learning "The recipe in bf16"):
 #   bash scripts/train_tgcp.sh bf16 train.precision=bf16

@@ -176,7 +176,7 @@ def test_paired_ds_pairs_episodes_by_their_identity(tmp_path):
                      "driving_score": ds, "slots": 100,
                      "infractions": {"red_light": int(ds < 100)}} for r, ds in scores.items()]
         path = tmp_path / f"{name}.json"
-        path.write_text(json.dumps({"schema": SCHEMA, "episodes": episodes}))
+        path.write_text(json.dumps({"schema": SCHEMA, "kind": "drive", "episodes": episodes}))
         return path
 
     a = run("a", {0: 100.0, 1: 70.0, 2: 50.0, 3: 80.0})

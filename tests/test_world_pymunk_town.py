@@ -411,7 +411,7 @@ def test_infraction_places_reads_each_kinds_share_by_place(tmp_path):
                 "infraction_list": [{"kind": kind, "position": at, "penalty": penalty}]}
 
     record = tmp_path / "record.json"
-    record.write_text(json.dumps({"schema": SCHEMA, "episodes": [
+    record.write_text(json.dumps({"schema": SCHEMA, "kind": "drive", "episodes": [
         episode(100.0, "collision_vehicle", bend, 0.6),
         episode(50.0, "red_light", crossing, 0.7)]}))
     script = Path(__file__).resolve().parents[1] / "scripts" / "infraction_places.py"
@@ -426,4 +426,4 @@ def test_infraction_places_reads_each_kinds_share_by_place(tmp_path):
     bad = subprocess.run([sys.executable, script, record], capture_output=True, text=True)
     assert bad.returncode != 0 and bad.stderr.strip().splitlines() == [
         f"error: {record} holds no driving episodes: give the record.json of a `tocd-bench "
-        "run` on pymunk_town"]
+        "run`"]

@@ -339,6 +339,16 @@ def read_record(path: str | os.PathLike[str]) -> dict[str, Any]:
     return record
 
 
+def read_episodes(path: str | os.PathLike[str]) -> list[dict[str, Any]]:
+    """The episode rows of the driving record at ``path`` (a ``tocd-bench run``'s
+    record.json); raises :class:`RecordError` for an unusable file or another record kind."""
+    record = read_record(path)
+    if record.get("kind") != "drive" or not isinstance(record.get("episodes"), list):
+        raise RecordError(f"{path} holds no driving episodes: give the record.json of a "
+                          "`tocd-bench run`")
+    return record["episodes"]
+
+
 def find_records(paths: Iterable[str | os.PathLike[str]]) -> list[Path]:
     """Record files under ``paths`` (files are taken as they are, folders searched recursively).
 
