@@ -6,11 +6,20 @@ infractions). The privileged expert computes its own action on every observation
 agent's. At 30, 10 and 0 slots before each infraction it prints the ego speed [m/s] and
 navigation command, the agent's pedals, the expert's pedals and the reason of its plan and,
 for collisions, where the other actor is relative to the ego (x forward, y right [m]), its
-speed [m/s] and relative heading [deg]. Vehicle collisions are then counted as: slow into a
-stopped lead car, into a lead car at speed, or crossing / from the side.
+speed [m/s] and relative heading [deg]. For an agent with scene-fact heads (TGCP's guards)
+it also prints each fact the heads predicted beside the expert's value of it (``light_stop``
+is 1 where the expert stops for the next light) and the guard or rule that acted. Vehicle
+collisions are then counted as: slow into a stopped lead car, into a lead car at speed, or
+crossing / from the side.
 
     .venv/bin/python scripts/trace_infractions.py runs/eval_tgcp_final/record.json \
         --kind collision_vehicle --episodes 8 [--part 0 --parts 2]
+    .venv/bin/python scripts/trace_infractions.py RECORD --kind blocked --lags 1100,700,300,0 \
+        agent.green_start=false
+
+Overrides after the options are added to the record's, to replay a record made before a
+default changed (as above: the green start came later than some records) or to see what a
+change does to the same episodes.
 
 ``--part i --parts n`` replays every n-th episode from the i-th, to split the work over
 processes.
@@ -31,12 +40,13 @@ from tocd_bench import registry
 from tocd_bench.config import schema
 from tocd_bench.runner import closed_loop
 
-LAGS = (30, 10, 0)  # [slots] before the infraction
+LAGS = "30,10,0"  # [slots] before the infraction
 
 
-def _config(record: dict[str, Any]) -> Any:
+def _config(record: dict[str, Any], extra: list[str]) -> Any:
     overrides = [o for o in record["overrides"]
                  if not o.startswith(("hydra.", "hydra/", "eval.workers", "progress"))]
+    overrides += extra
     registry.discover()  # the plugins' config groups, which the composition needs
     schema.store()
     with initialize_config_module("tocd_bench.config", version_base=None):
@@ -66,13 +76,17 @@ def main() -> None:
     parser.add_argument("--kind", default="collision_vehicle",
                         help="infraction kind: collision_vehicle, red_light, ...")
     parser.add_argument("--episodes", type=int, default=8, help="at most this many")
+    parser.add_argument("--lags", default=LAGS,
+                        help="slots before each infraction to print, comma-separated")
+    parser.add_argument("overrides", nargs="*", help="added to the record's overrides")
     parser.add_argument("--part", type=int, default=0)
     parser.add_argument("--parts", type=int, default=1)
-    args = parser.parse_args()
+    args = parser.parse_intermixed_args()
+    lags = [int(lag) for lag in args.lags.split(",")]
 
     with open(args.record) as f:
         record = json.load(f)
-    cfg = _config(record)
+    cfg = _config(record, args.overrides)
     registry.discover(list(cfg.plugins.paths))
     built = {kind: registry.create(kind, cfg[kind]) for kind in registry.KINDS}
     expert = registry.create("agent", OmegaConf.create({"name": "expert"}))
@@ -86,7 +100,11 @@ def main() -> None:
         action = act(obs)
         reference = expert.act(obs)  # every slot: the expert's plan carries state
         if obs.now in wanted:
-            history[obs.now] = (obs, action, reference, expert.last_plan)
+            output = getattr(agent, "last_output", {})
+            history[obs.now] = (obs, action, reference, expert.last_plan,
+                                output.get("facts", {}),
+                                output.get("guard") or ("green start" if output.get(
+                                    "green_start") else None))
         return action
 
     def reset_both(route: Any) -> None:
@@ -100,7 +118,7 @@ def main() -> None:
     for ep in chosen:
         history.clear()
         wanted = {i["slot"] - lag for i in ep["infraction_list"] if i["kind"] == args.kind
-                  for lag in LAGS}
+                  for lag in lags}
         row = loop.run_episode(ep["town"], ep["route"], ep["weather"], ep["repetition"],
                                int(cfg.eval.seed))
         same = [(i["kind"], i["slot"]) for i in row["infraction_list"]] == \
@@ -110,16 +128,21 @@ def main() -> None:
         for inf in row["infraction_list"]:
             if inf["kind"] != args.kind:
                 continue
-            for lag in LAGS:
+            for lag in lags:
                 slot = inf["slot"] - lag
                 if slot not in history:
                     continue
-                obs, action, ref, plan = history[slot]
+                obs, action, ref, plan, facts, rule = history[slot]
                 m, state = obs.measurements, obs.privileged
                 line = (f"  slot {inf['slot']}-{lag:>2}: v {m.speed:4.1f} cmd {m.command} | "
                         f"agent throttle {action.throttle:.2f} brake {action.brake:.2f} | "
                         f"expert throttle {ref.throttle:.2f} brake {ref.brake:.2f} "
                         f"({plan.reason})")
+                if facts:
+                    truth = dict(zip(expert.affordances, plan.affordances.tolist(), strict=True))
+                    line += " | head/expert " + " ".join(
+                        f"{k} {v:.2f}/{truth[k]:.2f}" for k, v in facts.items())
+                    line += f" | {rule or 'no rule'}"
                 other = [a for a in state.actors if a.id == inf["other_id"]]
                 if args.kind.startswith("collision") and other:
                     rel = _relative(state.ego, other[0])

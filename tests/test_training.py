@@ -458,6 +458,10 @@ def test_a_head_trained_alone_on_a_frozen_checkpoint_guards_its_driving(
          f"checkpoint {trained.model} has no scene-fact head predicting ['lead_gap']"),
         ([*RUN, *CAMERA, f"agent.checkpoint={out / training.MODEL}", "agent.guard_decel=0"],
          "agent.guard_decel and guard_gap_decel must be > 0"),
+        ([*RUN, *CAMERA, f"agent.checkpoint={out / training.MODEL}", "agent.green_start=true"],
+         "agent.green_start drives off on the light and gap guards' facts, and with "
+         f"checkpoint {out / training.MODEL} the guards read ['light_distance', 'light_stop']"),
+        ([*RUN, *CAMERA, "agent.go_after=0"], "agent.go_after must be >= 1 slot"),
         (["train", *NET, *FAST, "agent.train_head_only=true", f"train.data={data.train}",
           f"train.init={trained.model}", "train.max_steps=1"],
          "agent.train_head_only trains a scene-fact head"),
@@ -530,6 +534,21 @@ def test_heads_trained_alone_on_one_trunk_join_into_a_checkpoint_with_both_guard
     agent = TgcpAgent(TgcpConfig(checkpoint=str(model)))
     agent.act(_obs(rng, 2.0, 4))
     assert set(agent.last_output["facts"]) == {"light_stop", "light_distance", "lead_gap"}
+    # with both guards the green start is on; where it drives (its rule is tested alone
+    # below), the network's pedals give way to its throttle, and a guard still brakes first
+    assert agent._green
+    quiet = TgcpAgent(TgcpConfig(checkpoint=str(model), guard_stop_p=1e6, guard_gap=False))
+    braking = TgcpAgent(TgcpConfig(checkpoint=str(model), guard_stop_p=-1.0, guard_margin=1e6))
+    for starter in (quiet, braking):
+        starter._load()
+        starter._green, starter.starts_at_green = True, lambda facts, speed: True
+    for obs in [_obs(rng, 0.0, 4) for _ in range(3)]:
+        action = quiet.act(obs)
+        net_action = quiet.fuse(quiet.last_output["traj"], quiet.last_output["ctrl"])
+        assert quiet.last_output["green_start"] and "guard" not in quiet.last_output
+        assert action == Action(steer=net_action.steer, throttle=max(net_action.throttle, 0.5))
+        assert braking.act(obs) == Action(steer=net_action.steer, brake=1.0)
+        assert "green_start" not in braking.last_output
     # a lead_gap shared with the light facts in one head does not turn the gap guard on
     single = TgcpAgent(TgcpConfig(checkpoint=gap))
     single.act(_obs(rng, 2.0, 4))
@@ -593,14 +612,14 @@ def test_guard_brakes_for_a_stop_line_in_reach(stop, distance, speed, brakes) ->
 
 
 @pytest.mark.parametrize(("gap", "speed", "rule"), [
-    (0.8, 0.0, "gap"),    # standing close behind a car
-    (1.2, 0.0, None),     # reach 1 m at a standstill
-    (1.05, 1.0, "gap"),   # reach 1 + 1 / 12 m at 1 m/s
-    (3.5, 6.0, "gap"),    # 1 + 36 / 12 = 4 m at 6 m/s
-    (5.0, 6.0, None),
+    (1.8, 0.0, "gap"),    # standing close behind a car
+    (2.2, 0.0, None),     # reach 2 m at a standstill
+    (2.05, 1.0, "gap"),   # reach 2 + 1 / 12 m at 1 m/s
+    (4.5, 6.0, "gap"),    # 2 + 36 / 12 = 5 m at 6 m/s
+    (5.5, 6.0, None),
 ])
 def test_guard_brakes_for_a_lead_car_or_a_pedestrian_in_reach(gap, speed, rule) -> None:
-    """lead_gap (or ped_gap) within 1 m + v^2 / (2 * 6 m/s^2); the light rule needs its
+    """lead_gap (or ped_gap) within 2 m + v^2 / (2 * 6 m/s^2); the light rule needs its
     own facts."""
     assert _agent().guard_brakes({"lead_gap": gap}, speed) == rule
     facts = {"light_stop": 0.1, "light_distance": 2.0, "lead_gap": gap}
@@ -619,6 +638,42 @@ def test_guard_yields_to_an_actor_in_reach(gap, speed, rule) -> None:
     """yield_gap within the light guard's 3 m + v^2 / (2 * 3 m/s^2), whatever the lead car
     does."""
     assert _agent().guard_brakes({"lead_gap": 50.0, "yield_gap": gap}, speed) == rule
+
+
+AT_GREEN = {"light_stop": 0.2, "light_distance": 1.5, "lead_gap": 8.0}
+
+
+def test_green_start_drives_off_after_standing_at_a_green_line() -> None:
+    """go_after slots standing at a line that reads as a go, then on until go_speed."""
+    agent = _agent(go_after=3)
+    assert [agent.starts_at_green(AT_GREEN, 0.0) for _ in range(4)] == [False, False, True,
+                                                                        True]
+    assert agent.starts_at_green(AT_GREEN, 1.9)  # rolling off: on until 2 m/s
+    assert not agent.starts_at_green(AT_GREEN, 2.1)
+    assert not agent.starts_at_green(AT_GREEN, 0.0)  # the count starts again
+
+
+@pytest.mark.parametrize(("change", "speed"), [
+    ({"light_stop": 0.6}, 0.0),      # the head reads a stop: the light guard's business
+    ({"light_distance": 3.5}, 0.0),  # not at the line (beyond guard_margin, 3 m)
+    ({"lead_gap": 4.5}, 0.0),        # a car within go_gap (5 m), as in a queue
+    ({}, 0.2),                       # not standing
+])
+def test_green_start_waits_unless_standing_at_a_clear_green_line(change, speed) -> None:
+    agent = _agent(go_after=3)
+    facts = {**AT_GREEN, **change}
+    assert not any([agent.starts_at_green(AT_GREEN, 0.0), agent.starts_at_green(AT_GREEN, 0.0),
+                    agent.starts_at_green(facts, speed), agent.starts_at_green(AT_GREEN, 0.0),
+                    agent.starts_at_green(AT_GREEN, 0.0)])
+    assert agent.starts_at_green(AT_GREEN, 0.0)
+
+
+def test_green_start_stops_when_the_light_or_a_car_says_stop() -> None:
+    agent = _agent(go_after=1)
+    assert agent.starts_at_green(AT_GREEN, 0.0)
+    assert not agent.starts_at_green({**AT_GREEN, "light_stop": 0.9}, 0.5)
+    assert agent.starts_at_green(AT_GREEN, 0.0)
+    assert not agent.starts_at_green({**AT_GREEN, "lead_gap": 3.0}, 0.5)
 
 
 def test_fine_tuning_on_a_union_of_datasets(data, trained, tmp_path) -> None:
@@ -908,6 +963,10 @@ def test_shipped_checkpoint_loads_with_its_recipe() -> None:
     # two heads on the frozen trunk of the last DAgger round, one per guard: the trunk is
     # what the default training config makes (same meta without the heads), both guards on
     assert set(agent._guard) == {"light_stop", "light_distance", "lead_gap"}
+    assert agent._green  # on the guards' facts, so on with both guards
+    without_gap = TgcpAgent(TgcpConfig(guard_gap=False))
+    without_gap._load()
+    assert not without_gap._green
     assert shipped_recipe["command"].startswith("python scripts/join_fact_heads.py")
     heads = shipped_recipe["heads"]
     assert [h["facts"] for h in heads] == [["light_distance", "light_stop"], ["lead_gap"]]

@@ -49,7 +49,7 @@ from tocd_bench.dataset import Dataset
 from tocd_bench.registry import register_agent
 from tocd_bench.training import Trainable
 
-__version__ = "2"
+__version__ = "3"
 
 SHIPPED = Path(__file__).resolve().parent / "checkpoints" / "tgcp.pt"
 TRAIN_HINT = ("train one with `tocd-bench train agent=tgcp train.data=DATASET`, or set "
@@ -89,13 +89,15 @@ class TgcpConfig(PluginConfig):
     guard_decel: float = 3.0  # [m/s^2]
     guard_margin: float = 3.0  # [m]
     # gap guard: brake for a car ahead once the head's lead_gap (bumper to bumper) is within
-    # guard_gap_margin + v^2 / (2 guard_gap_decel): a last resort, near the car's full brake
-    # (8 m/s^2), where the expert keeps 3 m. null: on when the checkpoint has separate heads
-    # (net.affordance_heads) and one predicts lead_gap, as the shipped one's second head
-    # does, trained on close-gap sets: one head for the light and the gap learns close gaps
-    # only at the light's cost (docs/learning); true: the checkpoint must predict lead_gap
+    # guard_gap_margin + v^2 / (2 guard_gap_decel): near the car's full brake (8 m/s^2), where
+    # the expert keeps 3 m. The margin is 2 m: where the network creeps into the car ahead
+    # the head reads 0.8-2.7 m (docs/learning, "A wider gap margin"). null: on when the
+    # checkpoint has separate heads (net.affordance_heads) and one predicts lead_gap, as
+    # the shipped one's second head does, trained on close-gap sets: one head for the light
+    # and the gap learns close gaps only at the light's cost (docs/learning); true: the
+    # checkpoint must predict lead_gap
     guard_gap: bool | None = None
-    guard_gap_margin: float = 1.0  # [m]
+    guard_gap_margin: float = 2.0  # [m]
     guard_gap_decel: float = 6.0  # [m/s^2]
     # pedestrian guard: the same for a pedestrian in the path (the head's ped_gap), with the
     # gap guard's reach; null: on when a separate head predicts ped_gap
@@ -105,6 +107,18 @@ class TgcpConfig(PluginConfig):
     # as at a stop line (the expert stops 3 m short at 2.5 m/s^2); null: on when a separate
     # head predicts yield_gap
     guard_yield: bool | None = None
+    # green start: the car has stood go_after slots at a stop line (the light head's
+    # light_distance within guard_margin) that the head calls a go (light_stop at most
+    # guard_stop_p), the gap head seeing no car within go_gap [m]. There the network's own
+    # brake can hold it through the whole green (7 of the 10 blocked routes of the shipped
+    # checkpoint, docs/learning), so it drives off at go_throttle with the fused steer,
+    # while the light stays a go and no guard brakes, until go_speed [m/s]. It reads the
+    # light and gap guards' facts: null: on when both guards are; true: they must be
+    green_start: bool | None = None
+    go_after: int = 20  # [slots]
+    go_gap: float = 5.0  # [m]
+    go_throttle: float = 0.5
+    go_speed: float = 2.0  # [m/s]
     # training: network sizes, label sampling, loss weights (run time uses the checkpoint's)
     standstill_keep: float = 0.05  # share of "standing and staying" slots trained on
     # share of the slots trained on whose labelled near_fact (a distance) is not within
@@ -181,9 +195,16 @@ class TgcpAgent(Agent):
                              f"agent.guard_margin and guard_gap_margin >= 0 (got "
                              f"{cfg.guard_decel}, {cfg.guard_gap_decel}, {cfg.guard_margin}, "
                              f"{cfg.guard_gap_margin})")
+        if cfg.go_after < 1 or cfg.go_gap < 0 or not 0 < cfg.go_throttle <= 1 \
+                or cfg.go_speed <= 0:
+            raise ValueError(f"agent.go_after must be >= 1 slot, go_gap >= 0 m, go_throttle in "
+                             f"(0, 1] and go_speed > 0 m/s (got {cfg.go_after}, {cfg.go_gap}, "
+                             f"{cfg.go_throttle}, {cfg.go_speed})")
         self._integral = 0.0
         self._received: deque[np.ndarray] = deque(maxlen=1)
         self._guard: dict[str, tuple[int, float]] = {}
+        self._green = False  # the green-start rule is on
+        self._waited, self._starting = 0, False
         self.last_output: dict[str, Any] = {}
 
     @property
@@ -216,6 +237,7 @@ class TgcpAgent(Agent):
                                     hint=TRAIN_HINT)
         self._guard = self._guard_facts(tuple(net.cfg.affordances),
                                         separate=bool(net.cfg.affordance_heads))
+        self._green = self._green_start_on()
         if not self._guard and not net.cfg.affordance_inputs:
             net.affordance_head = None  # nothing would read its facts: spare it every slot
         if self.cfg.threads is not None:
@@ -231,6 +253,8 @@ class TgcpAgent(Agent):
             self._load()
         self._integral = 0.0
         self._received.clear()
+        self._waited = 0  # slots in a row standing at a stop line the light head says is a go
+        self._starting = False
 
     def act(self, obs: EdgeObservation) -> Action:
         """One slot: the network on ``obs.image`` ``[H, W, 3]`` uint8 and m_t, then fusion."""
@@ -268,7 +292,12 @@ class TgcpAgent(Agent):
             rule = self.guard_brakes(facts, float(m.speed))
             if rule:
                 self.last_output["guard"] = rule
+                self._waited, self._starting = 0, False
                 return Action(steer=action.steer, throttle=0.0, brake=1.0)
+            if self._green and self.starts_at_green(facts, float(m.speed)):
+                self.last_output["green_start"] = True
+                return Action(steer=action.steer,
+                              throttle=max(action.throttle, self.cfg.go_throttle), brake=0.0)
         return action
 
     def turning(self, traj: BranchCommand) -> bool:
@@ -311,6 +340,37 @@ class TgcpAgent(Agent):
         if "yield_gap" in facts and facts["yield_gap"] < planned:
             return "yield"
         return None
+
+    def starts_at_green(self, facts: dict[str, float], speed: float) -> bool:
+        """Whether the green-start rule drives this slot, at ``speed`` [m/s].
+
+        It starts once the car has stood (under 0.1 m/s) ``go_after`` slots in a row at a
+        stop line that ``facts`` (``light_stop``, ``light_distance`` [m], ``lead_gap`` [m])
+        call a go with no car within ``go_gap``, and goes on while the light and the gap
+        stay so and the car is slower than ``go_speed``. Call it once per slot.
+        """
+        cfg = self.cfg
+        go = facts["light_stop"] <= cfg.guard_stop_p and facts["lead_gap"] > cfg.go_gap
+        if self._starting:
+            self._starting = go and speed < cfg.go_speed
+            return self._starting
+        at_line = facts["light_distance"] < cfg.guard_margin
+        self._waited = self._waited + 1 if go and at_line and speed < 0.1 else 0
+        self._starting = self._waited >= cfg.go_after
+        if self._starting:
+            self._waited = 0
+        return self._starting
+
+    def _green_start_on(self) -> bool:
+        if self.cfg.green_start is False:
+            return False
+        read = {"light_stop", "light_distance", "lead_gap"} <= self._guard.keys()
+        if self.cfg.green_start and not read:
+            raise ValueError(f"agent.green_start drives off on the light and gap guards' facts,"
+                             f" and with checkpoint {self.checkpoint_path} the guards read "
+                             f"{sorted(self._guard) or 'none'}: turn both guards on "
+                             f"(agent.guard_light, agent.guard_gap), or agent.green_start=false")
+        return read
 
     def _guard_facts(self, named: tuple[str, ...], separate: bool
                      ) -> dict[str, tuple[int, float]]:
