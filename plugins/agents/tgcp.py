@@ -20,7 +20,10 @@ also guards the fused command: it brakes fully where a head says the expert stop
 next light and its stop line is in braking reach, and, with a head of its own for
 ``lead_gap`` (or ``ped_gap``), where the car (pedestrian) ahead is within braking reach,
 and for ``yield_gap``, where an actor the expert would stop for (a walker in or crossing
-the path) is (``guard_*``). The agent is not
+the path) is (``guard_*``). With the light and gap guards both on, a green start drives off
+a stop line that the light head calls a go, once the car has stood there ``go_after`` slots
+with no car close ahead: there the network's own brake can hold it through the whole green
+(``green_start``, ``go_*``). The agent is not
 delay-aware (the paper's TGCP row): it acts for the current slot on the frame it received,
 however old. A network trained on stacked frames (``net.frames`` > 1) also gets the frames
 it received ``net.frame_stride``, 2 ``net.frame_stride``, ... frames before (its first
