@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 from tocd_bench_plugins.worlds.pymunk_town.towns import get_town
 
-from tocd_bench.results import RecordError, read_episodes
+from tocd_bench.results import RecordError, read_drive_record
 
 MARGIN = 2.0  # [m] beyond the junction radius that still counts as inside
 
@@ -51,7 +51,7 @@ def main() -> None:
     parser.add_argument("record", help="record.json of a `tocd-bench run` on pymunk_town")
     args = parser.parse_args()
     try:
-        episodes = read_episodes(args.record)
+        episodes = read_drive_record(args.record)["episodes"]
     except RecordError as exc:
         raise SystemExit(f"error: {exc}") from None
     counts: collections.Counter[tuple[str, str]] = collections.Counter()

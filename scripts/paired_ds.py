@@ -15,7 +15,7 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
-from tocd_bench.results import RecordError, mean_ci95, read_episodes
+from tocd_bench.results import RecordError, mean_ci95, read_drive_record
 
 KEY = ("town", "route", "weather", "repetition")
 
@@ -23,7 +23,7 @@ KEY = ("town", "route", "weather", "repetition")
 def by_episode(path: str) -> dict[tuple[Any, ...], dict[str, Any]]:
     """The driving episodes of the record at ``path``, by their identity."""
     try:
-        episodes = read_episodes(path)
+        episodes = read_drive_record(path)["episodes"]
     except RecordError as exc:
         raise SystemExit(f"error: {exc}") from None
     return {tuple(e[k] for k in KEY): e for e in episodes}

@@ -29,7 +29,6 @@ from __future__ import annotations
 
 import argparse
 import collections
-import json
 from typing import Any
 
 import numpy as np
@@ -38,6 +37,7 @@ from omegaconf import OmegaConf
 
 from tocd_bench import registry
 from tocd_bench.config import schema
+from tocd_bench.results import RecordError, read_drive_record
 from tocd_bench.runner import closed_loop
 
 LAGS = "30,10,0"  # [slots] before the infraction
@@ -84,8 +84,10 @@ def main() -> None:
     args = parser.parse_intermixed_args()
     lags = [int(lag) for lag in args.lags.split(",")]
 
-    with open(args.record) as f:
-        record = json.load(f)
+    try:
+        record = read_drive_record(args.record)
+    except RecordError as exc:
+        raise SystemExit(f"error: {exc}") from None
     cfg = _config(record, args.overrides)
     registry.discover(list(cfg.plugins.paths))
     built = {kind: registry.create(kind, cfg[kind]) for kind in registry.KINDS}

@@ -194,3 +194,16 @@ def test_paired_ds_pairs_episodes_by_their_identity(tmp_path):
                          capture_output=True, text=True)
     assert bad.returncode != 0 and len(bad.stderr.strip().splitlines()) == 1
     assert "none.json" in bad.stderr
+
+
+def test_trace_infractions_needs_a_driving_record(tmp_path):
+    """scripts/trace_infractions.py reads the record as the other analysis scripts do: a
+    record of another kind is a one-line error before anything is replayed."""
+    record = tmp_path / "record.json"
+    record.write_text(json.dumps({"schema": SCHEMA, "kind": "train"}))
+    script = Path(__file__).resolve().parents[1] / "scripts" / "trace_infractions.py"
+    bad = subprocess.run([sys.executable, script, record, "--kind", "blocked"],
+                         capture_output=True, text=True)
+    assert bad.returncode != 0 and bad.stderr.strip().splitlines() == [
+        f"error: {record} holds no driving episodes: give the record.json of a `tocd-bench "
+        "run`"]

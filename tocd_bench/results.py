@@ -339,14 +339,14 @@ def read_record(path: str | os.PathLike[str]) -> dict[str, Any]:
     return record
 
 
-def read_episodes(path: str | os.PathLike[str]) -> list[dict[str, Any]]:
-    """The episode rows of the driving record at ``path`` (a ``tocd-bench run``'s
-    record.json); raises :class:`RecordError` for an unusable file or another record kind."""
+def read_drive_record(path: str | os.PathLike[str]) -> dict[str, Any]:
+    """The driving record at ``path`` (a ``tocd-bench run``'s record.json), its ``episodes``
+    a list of rows; raises :class:`RecordError` for an unusable file or another record kind."""
     record = read_record(path)
     if record.get("kind") != "drive" or not isinstance(record.get("episodes"), list):
         raise RecordError(f"{path} holds no driving episodes: give the record.json of a "
                           "`tocd-bench run`")
-    return record["episodes"]
+    return record
 
 
 def find_records(paths: Iterable[str | os.PathLike[str]]) -> list[Path]:

@@ -292,12 +292,13 @@ class TgcpAgent(Agent):
             row = predicted[0].tolist()
             facts = {name: row[i] * scale for name, (i, scale) in self._guard.items()}
             self.last_output["facts"] = facts
-            rule = self.guard_brakes(facts, float(m.speed))
+            speed = float(m.speed)
+            rule = self.guard_brakes(facts, speed)
             if rule:
                 self.last_output["guard"] = rule
                 self._waited, self._starting = 0, False
                 return Action(steer=action.steer, throttle=0.0, brake=1.0)
-            if self._green and self.starts_at_green(facts, float(m.speed)):
+            if self._green and self.starts_at_green(facts, speed):
                 self.last_output["green_start"] = True
                 return Action(steer=action.steer,
                               throttle=max(action.throttle, self.cfg.go_throttle), brake=0.0)
