@@ -41,7 +41,7 @@ def auc(score: np.ndarray, label: np.ndarray) -> float:
 
 def read(net: TgcpNet, ds: Dataset, stride: int) -> dict[str, np.ndarray]:
     """Features ``[N, 2 feature_dim]``, head output (or empty), distance [m] and label."""
-    prep = TgcpTraining(TgcpConfig(net=replace(net.cfg, affordances=())))
+    prep = TgcpTraining(TgcpConfig(net=replace(net.cfg, affordances=(), affordance_heads=())))
     names = ds.affordances
     if "light_stop" not in names or "light_distance" not in names:
         raise SystemExit(f"{ds.folder} has no light scene facts: collect it again "

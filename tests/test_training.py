@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import copy
 import csv
+import importlib.util
 import json
 import shutil
 import subprocess
@@ -553,6 +554,14 @@ def test_heads_trained_alone_on_one_trunk_join_into_a_checkpoint_with_both_guard
     single = TgcpAgent(TgcpConfig(checkpoint=gap))
     single.act(_obs(rng, 2.0, 4))
     assert set(single.last_output["facts"]) == {"light_stop", "light_distance"}
+    # scripts/probe_light.py reads a joined checkpoint's light_stop head on every slot
+    spec = importlib.util.spec_from_file_location("probe_light", script / "probe_light.py")
+    probe = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(probe)
+    read = probe.read(net(model), Dataset(data.val), 1)
+    slots = sum(s["slots"] for s in Dataset(data.val).shards)
+    assert read["head"].shape == read["distance"].shape == (slots,)
+    assert read["x"].shape == (slots, 2 * SMALL.feature_dim) and np.isfinite(read["head"]).all()
 
     shifted = net(gap)
     with torch.no_grad():
