@@ -43,6 +43,14 @@ from tocd_bench.runner import closed_loop
 LAGS = "30,10,0"  # [slots] before the infraction
 
 
+def _lags(text: str) -> list[int]:
+    try:
+        return [int(lag) for lag in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: give slots as integers, e.g. 30,10,0") \
+            from None
+
+
 def _config(record: dict[str, Any], extra: list[str]) -> Any:
     overrides = [o for o in record["overrides"]
                  if not o.startswith(("hydra.", "hydra/", "eval.workers", "progress"))]
@@ -76,13 +84,12 @@ def main() -> None:
     parser.add_argument("--kind", default="collision_vehicle",
                         help="infraction kind: collision_vehicle, red_light, ...")
     parser.add_argument("--episodes", type=int, default=8, help="at most this many")
-    parser.add_argument("--lags", default=LAGS,
+    parser.add_argument("--lags", type=_lags, default=LAGS,
                         help="slots before each infraction to print, comma-separated")
     parser.add_argument("overrides", nargs="*", help="added to the record's overrides")
     parser.add_argument("--part", type=int, default=0)
     parser.add_argument("--parts", type=int, default=1)
     args = parser.parse_intermixed_args()
-    lags = [int(lag) for lag in args.lags.split(",")]
 
     try:
         record = read_drive_record(args.record)
@@ -120,7 +127,7 @@ def main() -> None:
     for ep in chosen:
         history.clear()
         wanted = {i["slot"] - lag for i in ep["infraction_list"] if i["kind"] == args.kind
-                  for lag in lags}
+                  for lag in args.lags}
         row = loop.run_episode(ep["town"], ep["route"], ep["weather"], ep["repetition"],
                                int(cfg.eval.seed))
         same = [(i["kind"], i["slot"]) for i in row["infraction_list"]] == \
@@ -130,7 +137,7 @@ def main() -> None:
         for inf in row["infraction_list"]:
             if inf["kind"] != args.kind:
                 continue
-            for lag in lags:
+            for lag in args.lags:
                 slot = inf["slot"] - lag
                 if slot not in history:
                     continue

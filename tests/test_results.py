@@ -207,3 +207,6 @@ def test_trace_infractions_needs_a_driving_record(tmp_path):
     assert bad.returncode != 0 and bad.stderr.strip().splitlines() == [
         f"error: {record} holds no driving episodes: give the record.json of a `tocd-bench "
         "run`"]
+    lags = subprocess.run([sys.executable, script, record, "--lags", "30,ten"],
+                          capture_output=True, text=True)
+    assert lags.returncode == 2 and "'30,ten': give slots as integers" in lags.stderr

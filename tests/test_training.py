@@ -561,7 +561,10 @@ def test_heads_trained_alone_on_one_trunk_join_into_a_checkpoint_with_both_guard
     read = probe.read(net(model), Dataset(data.val), 1)
     slots = sum(s["slots"] for s in Dataset(data.val).shards)
     assert read["head"].shape == read["distance"].shape == (slots,)
-    assert read["x"].shape == (slots, 2 * SMALL.feature_dim) and np.isfinite(read["head"]).all()
+    assert read["x"].shape == (slots, 2 * SMALL.feature_dim)
+    # the light_stop column, which the joined network takes from the light head's part
+    np.testing.assert_allclose(read["head"], probe.read(net(light), Dataset(data.val), 1)["head"],
+                               rtol=1e-5, atol=1e-6)
 
     shifted = net(gap)
     with torch.no_grad():
