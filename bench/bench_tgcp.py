@@ -10,7 +10,10 @@ Inference, on real frames of a collected dataset, ``--threads`` torch threads:
 - batched: the network on batches of 8 and 32 frames, ms per frame.
 
 Training, ``tocd-bench train``'s loss + AdamW step on the agent's default network
-(:mod:`_training_speed`: baseline batch reading, compute on a batch in memory, streamed).
+(:mod:`_training_speed`: baseline batch reading, compute on a batch in memory, streamed);
+and a guard head's step on the frozen trunk, as the recipe's head stages train it (batch 64,
+a batch in memory): baseline the whole TCP loss, against the head's own term on
+:meth:`TgcpNet.facts` (what ``agent.train_head_only`` runs), in fp32 and bf16.
 
     .venv/bin/python bench/bench_tgcp.py [--data data/val] [--checkpoint PATH] [--steps 40]
 """
@@ -103,6 +106,52 @@ def inference(data: Dataset, checkpoint: str | None, threads: int, slots: int) -
         print(f"  batched net, batch {b:2d}       : {per_frame:5.2f} ms per frame")
 
 
+def head_training(data: Dataset, steps: int, batch_size: int = 64) -> None:
+    from dataclasses import replace
+
+    from tocd_bench_plugins.agents._tgcp_model import tgcp_loss
+    from tocd_bench_plugins.agents.tgcp import TgcpConfig, TgcpTraining
+
+    from tocd_bench.training import PRECISIONS, forward_precision
+
+    base = TgcpConfig()
+    cfg = replace(base, train_head_only=True,
+                  net=replace(base.net, affordances=("light_distance", "light_stop"),
+                              affordance_source="map"),
+                  affordance_scales={**base.affordance_scales, "light_distance": 30.0})
+    trainable = TgcpTraining(cfg)
+    trainable.check(data)
+    batch = next(data.batches(batch_size, shuffle=True, mix=8, drop_last=True))
+    t = trainable.targets(batch)
+    inputs = (t["image"], t["speed"], t["command"], t["target_point"])
+    print(f"guard head on the frozen trunk, batch {batch_size}, {steps} steps, "
+          f"{torch.get_num_threads()} thread(s), batch in memory:")
+    for precision in PRECISIONS:
+        rates = []
+        for name in ("whole loss", "facts alone"):
+            torch.manual_seed(0)
+            model = trainable.model().train()
+            forward_context = forward_precision(model, precision)
+            opt = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=1e-3)
+
+            def step(model=model, opt=opt, forward_context=forward_context, name=name) -> None:
+                with forward_context():
+                    loss = (tgcp_loss(model(*inputs), t) if name == "whole loss"
+                            else trainable.loss(model, batch))["total"]
+                opt.zero_grad(set_to_none=True)
+                loss.backward()
+                opt.step()
+
+            step()  # warm-up
+            t0 = time.perf_counter()
+            for _ in range(steps):
+                step()
+            rates.append(steps * batch_size / (time.perf_counter() - t0))
+            label = f"{precision} {name}" + (" (baseline)" if name == "whole loss" else "")
+            print(f"  {label:37s}: {rates[-1]:6.0f} samples/s")
+        print(f"  {precision + ' speed-up':37s}: {rates[1] / rates[0]:6.2f}x")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--data", default="data/val", help="a tocd-bench collect dataset")
@@ -119,6 +168,7 @@ def main() -> None:
     from tocd_bench_plugins.agents.tgcp import TgcpConfig, TgcpTraining
 
     training_speed("tgcp", TgcpTraining(TgcpConfig()), data, args.steps, args.batch_size)
+    head_training(data, args.steps)
 
 
 if __name__ == "__main__":

@@ -6,7 +6,9 @@ slot of the training set and scored on every slot of the validation set (the hel
 towns). The target is the expert's ``light_stop`` scene fact, on the slots whose
 ``light_distance`` (front bumper to the stop line) is below 45 m. A checkpoint with an
 affordance head (``agent.net.affordances`` naming ``light_stop``) has its own output scored
-too. Prints the ROC AUC per distance bin. Needs datasets collected with the scene facts
+too, with the share of the slots where the expert goes on that the head says stop (above
+``agent.guard_stop_p``, where the light guard brakes): near the line, a stall the guard
+would cause at a green. Prints both per distance bin. Needs datasets collected with the scene facts
 (``bash scripts/collect_expert_data.sh``).
 
     .venv/bin/python scripts/probe_light.py plugins/agents/checkpoints/tgcp.pt runs/x/model.pt
@@ -26,7 +28,8 @@ from tocd_bench_plugins.agents.tgcp import TgcpConfig, TgcpTraining
 from tocd_bench import checkpoint
 from tocd_bench.dataset import Dataset
 
-BINS = ((0, 10), (10, 20), (20, 30), (30, 45))  # [m] to the stop line
+BINS = ((0, 5), (5, 10), (10, 20), (20, 30), (30, 45))  # [m] to the stop line
+STOP_P = TgcpConfig().guard_stop_p  # the light guard brakes above it
 NEAR = 45.0  # [m] slots with a light closer than this (the expert's horizon is 50 m)
 
 
@@ -82,6 +85,24 @@ def fit_probe(x: np.ndarray, y: np.ndarray):
     return lambda z: lin(torch.from_numpy((z - mu) / sd).float())[:, 0].detach().numpy()
 
 
+def bin_rows(test: dict[str, np.ndarray], score: np.ndarray) -> list[tuple]:
+    """Per distance bin of :data:`BINS`, over ``test`` (as :func:`read` returns) and the
+    probe's ``score`` per slot: (lo, hi [m], slots, share where the expert stops, probe AUC,
+    head AUC, share of the slots where the expert goes that the head says stop); NaN where a
+    bin lacks what a figure needs (no head, no go slot, one class)."""
+    rows = []
+    for lo, hi in BINS:
+        m = (test["distance"] >= lo) & (test["distance"] < hi)
+        go = m & ~test["stop"]
+        head_auc = auc(test["head"][m], test["stop"][m]) if test["head"].size else float("nan")
+        false_stop = (float(np.mean(test["head"][go] > STOP_P))
+                      if test["head"].size and go.any() else float("nan"))
+        share = float(test["stop"][m].mean()) if m.any() else float("nan")
+        rows.append((lo, hi, int(m.sum()), share, auc(score[m], test["stop"][m]), head_auc,
+                     false_stop))
+    return rows
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("checkpoints", nargs="+")
@@ -103,12 +124,10 @@ def main() -> None:
         score = fit_probe(fit["x"][near], fit["stop"][near])(test["x"])
         print(f"{path}: probe fitted on {near.sum()} slots, tested on "
               f"{(test['distance'] < NEAR).sum()}")
-        print("  distance  slots  stop share  probe AUC  head AUC")
-        for lo, hi in BINS:
-            m = (test["distance"] >= lo) & (test["distance"] < hi)
-            head = auc(test["head"][m], test["stop"][m]) if test["head"].size else float("nan")
-            print(f"  {lo:2d}-{hi:2d} m  {m.sum():5d}  {test['stop'][m].mean():10.2f}  "
-                  f"{auc(score[m], test['stop'][m]):9.3f}  {head:8.3f}")
+        print("  distance  slots  stop share  probe AUC  head AUC  head stops at a go")
+        for lo, hi, n, share, probe_auc, head_auc, false_stop in bin_rows(test, score):
+            print(f"  {lo:2d}-{hi:2d} m  {n:5d}  {share:10.2f}  {probe_auc:9.3f}  {head_auc:8.3f}"
+                  f"  {false_stop:18.2f}")
 
 
 if __name__ == "__main__":

@@ -11,6 +11,7 @@ from tocd_bench_plugins.agents._tgcp_model import (  # noqa: E402
     TgcpNet,
     TgcpNetConfig,
     beta_to_action,
+    fact_loss,
     tgcp_loss,
 )
 
@@ -158,6 +159,38 @@ def test_map_head_reads_the_encoder_map_and_a_frozen_trunk_keeps_every_weight():
         TgcpNet(SMALL).freeze_trunk()
     with pytest.raises(ValueError, match="affordance_source must be features or map"):
         TgcpNet(TgcpNetConfig(**{**SMALL.__dict__, "affordance_source": "pixels"}))
+
+
+@pytest.mark.parametrize("source", ["map", "features"])
+def test_facts_alone_give_a_frozen_trunk_the_heads_gradient_of_the_whole_loss(source):
+    """``facts`` is ``forward``'s ``affordances`` without the decoders, and ``fact_loss`` on it
+    gives the heads of a frozen trunk the gradient the whole TCP loss gives them."""
+    cfg = TgcpNetConfig(**{**SMALL.__dict__, "affordances": ("light_stop", "lead_gap"),
+                           "affordance_heads": (1, 1), "affordance_source": source})
+    torch.manual_seed(0)
+    net = TgcpNet(cfg)
+    net.freeze_trunk()
+    net.train()
+    inputs = _inputs(cfg, 4)
+    targets = dict(_targets(cfg, 4), affordances=torch.rand(4, 2))
+    whole = tgcp_loss(net(*inputs), targets)
+    alone = fact_loss(net.facts(*inputs), targets)
+    assert set(alone) == {"affordance", "total"}
+    assert torch.allclose(alone["affordance"], whole["affordance"])
+    grads = []
+    for terms in (whole, alone):
+        net.zero_grad()
+        terms["total"].backward()
+        grads.append({k: p.grad.clone() for k, p in net.named_parameters() if p.requires_grad})
+    assert grads[0].keys() == grads[1].keys() and grads[0]
+    assert all(k.startswith("affordance_head.") for k in grads[0])
+    for k, g in grads[0].items():
+        assert torch.allclose(g, grads[1][k], atol=1e-6), k
+        assert g.abs().sum() > 0, k
+    with pytest.raises(ValueError, match=r"affordances target \(4, 3\) != prediction"):
+        fact_loss(net.facts(*inputs), dict(targets, affordances=torch.zeros(4, 3)))
+    with pytest.raises(ValueError, match="facts needs an affordance head"):
+        TgcpNet(SMALL).facts(*_inputs(SMALL, 2))
 
 
 def test_affordance_inputs_condition_both_decoders_on_the_detached_facts():

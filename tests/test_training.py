@@ -1118,3 +1118,26 @@ def test_stacked_frames_train_and_the_agent_stacks_what_it_received(data, tmp_pa
     assert image.shape == (2, 6, H, W)
     expect = np.concatenate([batch["image"][1], batch["image_history"][1, 0]], axis=-1)
     np.testing.assert_array_equal(image[1].numpy(), expect.transpose(2, 0, 1))
+
+
+def test_probe_light_rows_count_the_head_stops_where_the_expert_goes():
+    """scripts/probe_light.py's table per distance bin: slots, the expert's stop share, the
+    AUCs, and the share of go slots the head stops at (above the guard's guard_stop_p); NaN
+    where a bin has no go slot, one class or no slot."""
+    spec = importlib.util.spec_from_file_location(
+        "probe_light", Path(__file__).resolve().parents[1] / "scripts" / "probe_light.py")
+    probe = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(probe)
+    assert probe.STOP_P == TgcpConfig().guard_stop_p == 0.5
+    head = np.array([0.9, 0.6, 0.2, 0.4, 0.8, 0.9, 0.7])
+    test = {"distance": np.array([1.0, 2.0, 3.0, 4.0, 7.0, 8.0, 15.0]),
+            "stop": np.array([True, False, False, False, True, True, False]), "head": head}
+    rows = {(lo, hi): rest for lo, hi, *rest in probe.bin_rows(test, -head)}
+    assert list(rows) == [(0, 5), (5, 10), (10, 20), (20, 30), (30, 45)]
+    assert rows[(0, 5)] == [4, 0.25, 0.0, 1.0, pytest.approx(1 / 3)]
+    n, share, probe_auc, head_auc, false_stop = rows[(5, 10)]
+    assert (n, share) == (2, 1.0) and np.isnan([probe_auc, head_auc, false_stop]).all()
+    assert rows[(10, 20)][0] == 1 and rows[(10, 20)][4] == 1.0
+    assert rows[(20, 30)][0] == 0 and np.isnan(rows[(20, 30)][1:]).all()
+    no_head = probe.bin_rows({**test, "head": np.empty(0)}, -head)
+    assert no_head[0][4] == 0.0 and np.isnan(no_head[0][5:]).all()

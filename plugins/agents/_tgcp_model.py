@@ -329,12 +329,9 @@ class TgcpNet(nn.Module):
                     module.eval()
         return self
 
-    def forward(self, image: torch.Tensor, speed: torch.Tensor, command: torch.Tensor,
-                target_point: torch.Tensor, future: bool = True) -> dict[str, torch.Tensor]:
-        """``future=False`` decodes the current control step only (``alpha``, ``beta`` and
-        ``ctrl_features`` of length 1): what an agent acting now reads, without the future
-        steps that only training's loss needs. The same values to float rounding (an
-        elementwise kernel may round the last bit by the length of what it maps)."""
+    def _encode(self, image: torch.Tensor, speed: torch.Tensor, command: torch.Tensor,
+                target_point: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        """Checked inputs -> feature map, its mean, measurement embedding, scaled target."""
         cfg = self.cfg
         expected = (3 * cfg.frames, cfg.image_height, cfg.image_width)
         if image.dim() != 4 or tuple(image.shape[1:]) != expected:
@@ -346,18 +343,43 @@ class TgcpNet(nn.Module):
             raise ValueError(f"command values must be RoadOption 1..{N_COMMANDS}")
         x = image.float() / 255.0 if image.dtype == torch.uint8 else image.float()
         speed = speed.float().reshape(-1)
-        target_point = target_point.float()
-        tp = target_point / cfg.target_scale
-
+        tp = target_point.float() / cfg.target_scale
         fmap, pooled = self.encoder(x)
         meas = self.measurements(torch.cat(
             [speed[:, None] / cfg.speed_scale, F.one_hot(command - 1, N_COMMANDS).float(), tp], 1))
-        out: dict[str, torch.Tensor] = {"speed": self.speed_head(pooled).squeeze(1)}
+        return fmap, pooled, meas, tp
 
+    def _joint_features(self, fmap: torch.Tensor, meas: torch.Tensor
+                        ) -> tuple[torch.Tensor, torch.Tensor]:
+        """Trajectory feature r^traj and the first control feature, each [B, feature_dim]."""
         j_traj = self.join_traj(torch.cat([self.spatial(fmap), meas], 1))
+        return j_traj, self.join_ctrl(torch.cat([self.init_att(meas, fmap), meas], 1))
+
+    def facts(self, image: torch.Tensor, speed: torch.Tensor, command: torch.Tensor,
+              target_point: torch.Tensor) -> torch.Tensor:
+        """The scene-fact heads' output alone, ``[B, len(affordances)]`` float (what
+        :meth:`forward` returns as ``affordances``): the encoder and what the heads read, none
+        of the decoders, which is all a head trained on the frozen trunk needs. Inputs as
+        :meth:`forward`."""
+        if self.affordance_head is None:
+            raise ValueError("facts needs an affordance head: name the facts in affordances")
+        fmap, _, meas, _ = self._encode(image, speed, command, target_point)
+        if self.cfg.affordance_source == "map":
+            return self.affordance_head(fmap)
+        return self.affordance_head(torch.cat(self._joint_features(fmap, meas), 1))
+
+    def forward(self, image: torch.Tensor, speed: torch.Tensor, command: torch.Tensor,
+                target_point: torch.Tensor, future: bool = True) -> dict[str, torch.Tensor]:
+        """``future=False`` decodes the current control step only (``alpha``, ``beta`` and
+        ``ctrl_features`` of length 1): what an agent acting now reads, without the future
+        steps that only training's loss needs. The same values to float rounding (an
+        elementwise kernel may round the last bit by the length of what it maps)."""
+        cfg = self.cfg
+        fmap, pooled, meas, tp = self._encode(image, speed, command, target_point)
+        out: dict[str, torch.Tensor] = {"speed": self.speed_head(pooled).squeeze(1)}
+        j_traj, feat = self._joint_features(fmap, meas)
         out["traj_feature"] = j_traj
         out["value_traj"] = self.value_traj(j_traj).squeeze(1)
-        feat = self.join_ctrl(torch.cat([self.init_att(meas, fmap), meas], 1))
         facts: list[torch.Tensor] = []  # extra decoder inputs; none keeps the hot path as it was
         if self.affordance_head is not None:
             out["affordances"] = self.affordance_head(
@@ -588,11 +610,7 @@ def tgcp_loss(out: dict[str, torch.Tensor], batch: dict[str, torch.Tensor],
         if "affordances" not in out:
             raise ValueError("batch has affordance targets but the network has no affordance "
                              "head (TgcpNetConfig.affordances is empty)")
-        target = batch["affordances"].float()
-        if target.shape != out["affordances"].shape:
-            raise ValueError(f"affordances target {tuple(target.shape)} != prediction "
-                             f"{tuple(out['affordances'].shape)}")
-        terms["affordance"] = F.mse_loss(out["affordances"], target)
+        terms["affordance"] = _fact_error(out["affordances"], batch["affordances"])
         aux = aux + w.affordance * terms["affordance"]
     if "traj_feature" in batch:
         terms["feat_traj"] = F.mse_loss(out["traj_feature"], batch["traj_feature"].float())
@@ -602,3 +620,23 @@ def tgcp_loss(out: dict[str, torch.Tensor], batch: dict[str, torch.Tensor],
         ctrl = ctrl + w.feat * terms["feat_ctrl"]
     terms["total"] = w.traj * traj + w.ctrl * ctrl + w.aux * aux
     return terms
+
+
+def _fact_error(pred: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    target = target.float()
+    if target.shape != pred.shape:
+        raise ValueError(f"affordances target {tuple(target.shape)} != prediction "
+                         f"{tuple(pred.shape)}")
+    return F.mse_loss(pred.float(), target)
+
+
+def fact_loss(facts: torch.Tensor, batch: dict[str, torch.Tensor],
+              weights: TgcpLossWeights | None = None) -> dict[str, torch.Tensor]:
+    """:func:`tgcp_loss` of a network whose only trainable weights are its scene-fact heads
+    (:meth:`TgcpNet.freeze_trunk`), from :meth:`TgcpNet.facts` alone: ``affordance`` (mean
+    squared error against ``batch["affordances"]`` [B, n]) and ``total``, its weighted term.
+    Every other term of ``tgcp_loss`` is constant in the heads' weights, so both give the heads
+    the same gradient."""
+    w = weights or TgcpLossWeights()
+    error = _fact_error(facts, batch["affordances"])
+    return {"affordance": error, "total": w.aux * w.affordance * error}

@@ -661,8 +661,12 @@ class TgcpTraining(Trainable):
         return targets
 
     def loss(self, model: Any, batch: dict[str, np.ndarray]) -> dict[str, Any]:
-        from tocd_bench_plugins.agents._tgcp_model import tgcp_loss
+        """TCP's loss; with ``train_head_only``, only its scene-fact term (the heads' gradient
+        is the same, without the decoders' forward pass)."""
+        from tocd_bench_plugins.agents._tgcp_model import fact_loss, tgcp_loss
 
         t = self.targets(batch)
-        out = model(t["image"], t["speed"], t["command"], t["target_point"])
-        return tgcp_loss(out, t, self.cfg.loss)
+        inputs = (t["image"], t["speed"], t["command"], t["target_point"])
+        if self.cfg.train_head_only:
+            return fact_loss(model.facts(*inputs), t, self.cfg.loss)
+        return tgcp_loss(model(*inputs), t, self.cfg.loss)
