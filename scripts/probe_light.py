@@ -8,8 +8,8 @@ towns). The target is the expert's ``light_stop`` scene fact, on the slots whose
 affordance head (``agent.net.affordances`` naming ``light_stop``) has its own output scored
 too, with the share of the slots where the expert goes on that the head says stop (above
 ``agent.guard_stop_p``, where the light guard brakes): near the line, a stall the guard
-would cause at a green. Prints both per distance bin. Needs datasets collected with the scene facts
-(``bash scripts/collect_expert_data.sh``).
+would cause at a green. Prints both per distance bin. Needs datasets collected with the
+scene facts (``bash scripts/collect_expert_data.sh``).
 
     .venv/bin/python scripts/probe_light.py plugins/agents/checkpoints/tgcp.pt runs/x/model.pt
 """
