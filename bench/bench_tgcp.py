@@ -109,7 +109,6 @@ def inference(data: Dataset, checkpoint: str | None, threads: int, slots: int) -
 def head_training(data: Dataset, steps: int, batch_size: int = 64) -> None:
     from dataclasses import replace
 
-    from tocd_bench_plugins.agents._tgcp_model import tgcp_loss
     from tocd_bench_plugins.agents.tgcp import TgcpConfig, TgcpTraining
 
     from tocd_bench.training import PRECISIONS, forward_precision
@@ -119,25 +118,25 @@ def head_training(data: Dataset, steps: int, batch_size: int = 64) -> None:
                   net=replace(base.net, affordances=("light_distance", "light_stop"),
                               affordance_source="map"),
                   affordance_scales={**base.affordance_scales, "light_distance": 30.0})
-    trainable = TgcpTraining(cfg)
-    trainable.check(data)
+    trainable = TgcpTraining(cfg)  # its loss: the heads' term on TgcpNet.facts
+    whole = TgcpTraining(replace(cfg, train_head_only=False))  # the whole TCP loss
+    for t in (trainable, whole):
+        t.check(data)
     batch = next(data.batches(batch_size, shuffle=True, mix=8, drop_last=True))
-    t = trainable.targets(batch)
-    inputs = (t["image"], t["speed"], t["command"], t["target_point"])
     print(f"guard head on the frozen trunk, batch {batch_size}, {steps} steps, "
           f"{torch.get_num_threads()} thread(s), batch in memory:")
     for precision in PRECISIONS:
         rates = []
-        for name in ("whole loss", "facts alone"):
+        for name, loss_of in (("whole loss", whole), ("facts alone", trainable)):
             torch.manual_seed(0)
-            model = trainable.model().train()
+            model = trainable.model().train()  # the trunk frozen either way
             forward_context = forward_precision(model, precision)
             opt = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=1e-3)
 
-            def step(model=model, opt=opt, forward_context=forward_context, name=name) -> None:
+            def step(model=model, opt=opt, forward_context=forward_context,
+                     loss_of=loss_of) -> None:
                 with forward_context():
-                    loss = (tgcp_loss(model(*inputs), t) if name == "whole loss"
-                            else trainable.loss(model, batch))["total"]
+                    loss = loss_of.loss(model, batch)["total"]
                 opt.zero_grad(set_to_none=True)
                 loss.backward()
                 opt.step()

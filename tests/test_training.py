@@ -477,6 +477,15 @@ def test_a_head_trained_alone_on_a_frozen_checkpoint_guards_its_driving(
         assert message in err, (argv, err)
 
 
+def _probe_light() -> Any:
+    """scripts/probe_light.py as a module (scripts/ is no package)."""
+    path = Path(__file__).resolve().parents[1] / "scripts" / "probe_light.py"
+    spec = importlib.util.spec_from_file_location("probe_light", path)
+    probe = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(probe)
+    return probe
+
+
 def test_heads_trained_alone_on_one_trunk_join_into_a_checkpoint_with_both_guards(
         data, trained, tmp_path) -> None:
     """Two heads trained on the same frozen checkpoint join into one network: the first
@@ -555,9 +564,7 @@ def test_heads_trained_alone_on_one_trunk_join_into_a_checkpoint_with_both_guard
     single.act(_obs(rng, 2.0, 4))
     assert set(single.last_output["facts"]) == {"light_stop", "light_distance"}
     # scripts/probe_light.py reads a joined checkpoint's light_stop head on every slot
-    spec = importlib.util.spec_from_file_location("probe_light", script / "probe_light.py")
-    probe = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(probe)
+    probe = _probe_light()
     read = probe.read(net(model), Dataset(data.val), 1)
     slots = sum(s["slots"] for s in Dataset(data.val).shards)
     assert read["head"].shape == read["distance"].shape == (slots,)
@@ -1124,10 +1131,7 @@ def test_probe_light_rows_count_the_head_stops_where_the_expert_goes():
     """scripts/probe_light.py's table per distance bin: slots, the expert's stop share, the
     AUCs, and the share of go slots the head stops at (above the guard's guard_stop_p); NaN
     where a bin has no go slot, one class or no slot."""
-    spec = importlib.util.spec_from_file_location(
-        "probe_light", Path(__file__).resolve().parents[1] / "scripts" / "probe_light.py")
-    probe = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(probe)
+    probe = _probe_light()
     assert probe.STOP_P == TgcpConfig().guard_stop_p == 0.5
     head = np.array([0.9, 0.6, 0.2, 0.4, 0.8, 0.9, 0.7])
     test = {"distance": np.array([1.0, 2.0, 3.0, 4.0, 7.0, 8.0, 15.0]),
