@@ -364,9 +364,15 @@ class TgcpNet(nn.Module):
         if self.affordance_head is None:
             raise ValueError("facts needs an affordance head: name the facts in affordances")
         fmap, _, meas, _ = self._encode(image, speed, command, target_point)
+        return self._facts(fmap, meas)
+
+    def _facts(self, fmap: torch.Tensor, meas: torch.Tensor,
+               joint: tuple[torch.Tensor, torch.Tensor] | None = None) -> torch.Tensor:
+        """The heads on what ``affordance_source`` names: the map, or the two joint features
+        (``joint``, computed here when not given)."""
         if self.cfg.affordance_source == "map":
             return self.affordance_head(fmap)
-        return self.affordance_head(torch.cat(self._joint_features(fmap, meas), 1))
+        return self.affordance_head(torch.cat(joint or self._joint_features(fmap, meas), 1))
 
     def forward(self, image: torch.Tensor, speed: torch.Tensor, command: torch.Tensor,
                 target_point: torch.Tensor, future: bool = True) -> dict[str, torch.Tensor]:
@@ -382,8 +388,7 @@ class TgcpNet(nn.Module):
         out["value_traj"] = self.value_traj(j_traj).squeeze(1)
         facts: list[torch.Tensor] = []  # extra decoder inputs; none keeps the hot path as it was
         if self.affordance_head is not None:
-            out["affordances"] = self.affordance_head(
-                fmap if cfg.affordance_source == "map" else torch.cat([j_traj, feat], 1))
+            out["affordances"] = self._facts(fmap, meas, (j_traj, feat))
             if cfg.affordance_inputs:
                 facts.append(out["affordances"].detach())
         wp = torch.zeros_like(tp)
