@@ -477,13 +477,13 @@ def test_a_head_trained_alone_on_a_frozen_checkpoint_guards_its_driving(
         assert message in err, (argv, err)
 
 
-def _probe_light() -> Any:
-    """scripts/probe_light.py as a module (scripts/ is no package)."""
-    path = Path(__file__).resolve().parents[1] / "scripts" / "probe_light.py"
-    spec = importlib.util.spec_from_file_location("probe_light", path)
-    probe = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(probe)
-    return probe
+def _script(name: str) -> Any:
+    """scripts/NAME.py as a module (scripts/ is no package)."""
+    path = Path(__file__).resolve().parents[1] / "scripts" / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(name, path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
 
 
 def test_heads_trained_alone_on_one_trunk_join_into_a_checkpoint_with_both_guards(
@@ -564,7 +564,7 @@ def test_heads_trained_alone_on_one_trunk_join_into_a_checkpoint_with_both_guard
     single.act(_obs(rng, 2.0, 4))
     assert set(single.last_output["facts"]) == {"light_stop", "light_distance"}
     # scripts/probe_light.py reads a joined checkpoint's light_stop head on every slot
-    probe = _probe_light()
+    probe = _script("probe_light")
     read = probe.read(net(model), Dataset(data.val), 1)
     slots = sum(s["slots"] for s in Dataset(data.val).shards)
     assert read["head"].shape == read["distance"].shape == (slots,)
@@ -693,6 +693,34 @@ def test_green_start_stops_when_the_light_or_a_car_says_stop() -> None:
     assert not agent.starts_at_green({**AT_GREEN, "light_stop": 0.9}, 0.5)
     assert agent.starts_at_green(AT_GREEN, 0.0)
     assert not agent.starts_at_green({**AT_GREEN, "lead_gap": 3.0}, 0.5)
+
+
+def test_go_stop_p_sets_the_go_at_the_line_and_not_on_the_approach() -> None:
+    """A head that reads 0.6 at a green line: the default (guard_stop_p, 0.5) holds the
+    car there; go_stop_p=0.9 lets the guard go and the green start drive off, while the
+    approach and a red reading (1.2) still brake."""
+    held, calibrated = _agent(go_after=2), _agent(go_after=2, go_stop_p=0.9)
+    green = {**AT_GREEN, "light_stop": 0.6}
+    assert held.go_stop_p == 0.5 and calibrated.go_stop_p == 0.9
+    assert held.guard_brakes(green, 0.0, at_line=True) == "light"
+    assert calibrated.guard_brakes(green, 0.0, at_line=True) is None
+    assert calibrated.guard_brakes(green, 0.0) == "light"  # not at the line: guard_stop_p
+    assert calibrated.guard_brakes({**green, "light_stop": 1.2}, 0.0, at_line=True) == "light"
+    assert not any(held.starts_at_green(green, 0.0) for _ in range(3))
+    assert [calibrated.starts_at_green(green, 0.0) for _ in range(2)] == [False, True]
+    assert not calibrated.starts_at_green({**green, "light_stop": 1.2}, 0.5)
+
+
+def test_calibrate_go_splits_the_readings_at_the_fewest_balanced_errors() -> None:
+    """The threshold between a green's and a red's readings at the line, each kind's error
+    rate weighted equally (a clean split: the midpoint of the nearest two)."""
+    threshold = _script("calibrate_go").balanced_threshold
+    assert threshold(np.array([0.5, 0.6, 0.7]), np.array([1.1, 1.2, 1.3])) == \
+        pytest.approx((0.9, 0.0, 0.0))
+    # one red read at 0.55 among many: better to miss it than hold every green
+    p, go_err, stop_err = threshold(np.array([0.5, 0.6, 0.7, 0.65]),
+                                    np.array([0.55, 1.1, 1.2, 1.3, 1.25, 1.15]))
+    assert p == pytest.approx(0.9) and (go_err, stop_err) == (0.0, pytest.approx(1 / 6))
 
 
 def test_fine_tuning_on_a_union_of_datasets(data, trained, tmp_path) -> None:
@@ -1131,7 +1159,7 @@ def test_probe_light_rows_count_the_head_stops_where_the_expert_goes():
     """scripts/probe_light.py's table per distance bin: slots, the expert's stop share, the
     AUCs, and the share of go slots the head stops at (above the guard's guard_stop_p); NaN
     where a bin has no go slot, one class or no slot."""
-    probe = _probe_light()
+    probe = _script("probe_light")
     assert probe.STOP_P == TgcpConfig().guard_stop_p == 0.5
     head = np.array([0.9, 0.6, 0.2, 0.4, 0.8, 0.9, 0.7])
     test = {"distance": np.array([1.0, 2.0, 3.0, 4.0, 7.0, 8.0, 15.0]),

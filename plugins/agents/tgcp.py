@@ -54,6 +54,7 @@ from tocd_bench.training import Trainable
 
 __version__ = "3"
 
+STANDING = 0.1  # [m/s] slower than this, the car stands (green start)
 SHIPPED = Path(__file__).resolve().parent / "checkpoints" / "tgcp.pt"
 TRAIN_HINT = ("train one with `tocd-bench train agent=tgcp train.data=DATASET`, or set "
               "agent.checkpoint=PATH")
@@ -118,6 +119,13 @@ class TgcpConfig(PluginConfig):
     # while the light stays a go and no guard brakes, until go_speed [m/s]. It reads the
     # light and gap guards' facts: null: on when both guards are; true: they must be
     green_start: bool | None = None
+    # a car standing at the line (or driving off by this rule) takes the light head's
+    # light_stop at or below go_stop_p for a go, and the light guard lets go there too.
+    # Standing at the line, heads read a green above 0.5 on 35-47 % of the slots and a red
+    # at 0.8-1.2 (docs/learning, "The green start at the head's own level");
+    # scripts/calibrate_go.py picks it from on-policy data the head was not trained on.
+    # null: guard_stop_p
+    go_stop_p: float | None = None
     go_after: int = 20  # [slots]
     go_gap: float = 5.0  # [m]
     go_throttle: float = 0.5
@@ -293,7 +301,9 @@ class TgcpAgent(Agent):
             facts = {name: row[i] * scale for name, (i, scale) in self._guard.items()}
             self.last_output["facts"] = facts
             speed = float(m.speed)
-            rule = self.guard_brakes(facts, speed)
+            at_line = self._green and (self._starting or (
+                speed < STANDING and facts["light_distance"] < self.cfg.guard_margin))
+            rule = self.guard_brakes(facts, speed, at_line=at_line)
             if rule:
                 self.last_output["guard"] = rule
                 self._waited, self._starting = 0, False
@@ -321,11 +331,14 @@ class TgcpAgent(Agent):
             throttle = 0.0
         return Action(steer=action.steer, throttle=throttle, brake=brake)
 
-    def guard_brakes(self, facts: dict[str, float], speed: float) -> str | None:
+    def guard_brakes(self, facts: dict[str, float], speed: float,
+                     at_line: bool = False) -> str | None:
         """The guard rule that calls for a full brake at ``speed`` [m/s], or None.
 
-        ``light``: the predicted ``light_stop`` says the expert stops for the next light,
-        and its ``light_distance`` [m] is within ``guard_margin`` + v^2 / (2 ``guard_decel``);
+        ``light``: the predicted ``light_stop`` says the expert stops for the next light
+        (above ``guard_stop_p``; ``at_line``, the car standing at the line or driving off
+        by the green start: above :attr:`go_stop_p`), and its ``light_distance`` [m] is
+        within ``guard_margin`` + v^2 / (2 ``guard_decel``);
         ``gap``: the predicted ``lead_gap`` [m] is within ``guard_gap_margin`` +
         v^2 / (2 ``guard_gap_decel``); ``ped``: the predicted ``ped_gap`` is, the same reach;
         ``yield``: the predicted ``yield_gap`` is within the light's reach. Each rule acts
@@ -333,7 +346,8 @@ class TgcpAgent(Agent):
         """
         cfg, v2 = self.cfg, speed * speed
         planned = cfg.guard_margin + v2 / (2.0 * cfg.guard_decel)
-        if ("light_stop" in facts and facts["light_stop"] > cfg.guard_stop_p
+        stop_p = self.go_stop_p if at_line else cfg.guard_stop_p
+        if ("light_stop" in facts and facts["light_stop"] > stop_p
                 and facts["light_distance"] < planned):
             return "light"
         reach = cfg.guard_gap_margin + v2 / (2.0 * cfg.guard_gap_decel)
@@ -354,16 +368,21 @@ class TgcpAgent(Agent):
         stay so and the car is slower than ``go_speed``. Call it once per slot.
         """
         cfg = self.cfg
-        go = facts["light_stop"] <= cfg.guard_stop_p and facts["lead_gap"] > cfg.go_gap
+        go = facts["light_stop"] <= self.go_stop_p and facts["lead_gap"] > cfg.go_gap
         if self._starting:
             self._starting = go and speed < cfg.go_speed
             return self._starting
         at_line = facts["light_distance"] < cfg.guard_margin
-        self._waited = self._waited + 1 if go and at_line and speed < 0.1 else 0
+        self._waited = self._waited + 1 if go and at_line and speed < STANDING else 0
         self._starting = self._waited >= cfg.go_after
         if self._starting:
             self._waited = 0
         return self._starting
+
+    @property
+    def go_stop_p(self) -> float:
+        """The light head's ``light_stop`` at or below which a car at the line has a go."""
+        return self.cfg.guard_stop_p if self.cfg.go_stop_p is None else self.cfg.go_stop_p
 
     def _green_start_on(self) -> bool:
         if self.cfg.green_start is False:
