@@ -41,14 +41,16 @@ def at_line_readings(net: TgcpNet, folders: list[str]) -> tuple[np.ndarray, np.n
     selection = [np.flatnonzero(keep[end - s["slots"]:end])
                  for s, end in zip(ds.shards, ends, strict=True)]
     col = list(net.cfg.affordances).index("light_stop")
+    expert_col = ds.affordances.index("light_stop")
     prep = TgcpTraining(TgcpConfig(net=replace(net.cfg, affordances=(), affordance_heads=())))
-    head = []
+    head, stops = [], []
     with torch.no_grad():
         for batch in ds.batches(128, selection=selection):
             t = prep.targets(batch)
             head.append(net.facts(t["image"], t["speed"], t["command"], t["target_point"])
                         [:, col].numpy())
-    return np.concatenate(head), facts["light_stop"][keep] > 0.5
+            stops.append(np.asarray(batch["affordances"])[:, expert_col] > 0.5)
+    return np.concatenate(head), np.concatenate(stops)
 
 
 def balanced_threshold(go: np.ndarray, stop: np.ndarray) -> tuple[float, float, float]:
