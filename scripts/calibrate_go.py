@@ -11,6 +11,10 @@ them by the expert's ``light_stop``, prints both distributions, and the threshol
 misclassifies the fewest slots of the two kinds, each kind weighted equally (the midpoint
 between the two nearest readings of a clean split). Use datasets the head was not trained
 on: the checkpoint driving (``collect.dagger.driver``) the training towns with new seeds.
+``--write`` stores the threshold (to 0.01) in the checkpoint's meta, where the agent reads it
+when ``agent.go_stop_p`` is null, and the calibration (value, command, each set's hash and
+counts) in its recipe and the recipe file beside it (``recipe.json`` of a run, or the
+``.json`` of an installed checkpoint); the recipe's last stage (scripts/train_tgcp.sh).
 
     .venv/bin/python scripts/calibrate_go.py runs/x_tgcp_heads/model.pt data/x_calib_12 ...
 """
@@ -18,7 +22,10 @@ on: the checkpoint driving (``collect.dagger.driver``) the training towns with n
 from __future__ import annotations
 
 import argparse
+import json
+import sys
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 import torch
@@ -26,7 +33,8 @@ from tocd_bench_plugins.agents._tgcp_model import TgcpNet, TgcpNetConfig
 from tocd_bench_plugins.agents.tgcp import STANDING, TgcpConfig, TgcpTraining
 
 from tocd_bench import checkpoint
-from tocd_bench.dataset import open_datasets
+from tocd_bench.dataset import Dataset, open_datasets
+from tocd_bench.results import atomic_write
 
 AT_LINE = TgcpConfig().guard_margin  # [m] the green start's "at the line"
 
@@ -64,10 +72,27 @@ def balanced_threshold(go: np.ndarray, stop: np.ndarray) -> tuple[float, float, 
     return float(mids[best]), float(go_err[best]), float(stop_err[best])
 
 
+def write_calibration(path: str, go_stop_p: float, folders: list[str], command: str) -> None:
+    """``go_stop_p`` into the checkpoint at ``path`` (meta) and the calibration into its
+    recipe and the recipe file beside it, if there is one."""
+    calibration = {"go_stop_p": go_stop_p, "command": command,
+                   "data": {f: Dataset(f, verify=False).summary() for f in folders}}
+    checkpoint.amend(path, "agent", "tgcp", {"go_stop_p": go_stop_p},
+                     {"calibration": calibration})
+    for beside in (Path(path).parent / "recipe.json", Path(path).with_suffix(".json")):
+        if beside.is_file():
+            recipe = json.loads(beside.read_text())
+            recipe["calibration"] = calibration
+            atomic_write(beside, (json.dumps(recipe, indent=1, default=str) + "\n").encode())
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("checkpoint", help="a TGCP model.pt with a light_stop head")
     parser.add_argument("data", nargs="+", help="dataset folders (on-policy, held out)")
+    parser.add_argument("--write", action="store_true",
+                        help="store the threshold in the checkpoint (agent.go_stop_p: null "
+                             "reads it) and the calibration in its recipe")
     args = parser.parse_args()
     torch.set_num_threads(2)
     try:
@@ -92,6 +117,10 @@ def main() -> None:
           f"{stop_err:.1%}; at guard_stop_p {TgcpConfig().guard_stop_p}: "
           f"{(go > TgcpConfig().guard_stop_p).mean():.1%} and "
           f"{(stop <= TgcpConfig().guard_stop_p).mean():.1%})")
+    if args.write:
+        command = " ".join(["python scripts/calibrate_go.py", *sys.argv[1:]])
+        write_calibration(args.checkpoint, round(p, 2), args.data, command)
+        print(f"wrote go_stop_p={round(p, 2):.2f} into {args.checkpoint}")
 
 
 if __name__ == "__main__":

@@ -19,6 +19,7 @@ from pathlib import Path
 from typing import Any
 
 from tocd_bench import checkpoint
+from tocd_bench.dataset import Dataset
 
 
 def with_datasets(recipe: dict[str, Any]) -> dict[str, Any]:
@@ -33,11 +34,8 @@ def with_datasets(recipe: dict[str, Any]) -> dict[str, Any]:
                else {"train": recipe["dataset"]["folder"]})
     if recipe.get("val_dataset"):
         folders["val"] = recipe["val_dataset"]["folder"]
-    recipe["collect"] = {}
-    for name, folder in folders.items():
-        m = json.loads((Path(folder) / "manifest.json").read_text())
-        recipe["collect"][name] = {"content_hash": m["content_hash"], "counts": m["counts"],
-                                   "recipe": m["recipe"], "collect": m["config"]["collect"]}
+    recipe["collect"] = {name: Dataset(folder, verify=False).summary()
+                         for name, folder in folders.items()}
     init = recipe.get("init")
     if init:
         kind = recipe["train_config"]["target"]

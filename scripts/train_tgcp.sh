@@ -15,8 +15,12 @@
 #      from them and the stage-5 sets, with the slots far from a car thinned to 10 %:
 #      runs/tgcp_gap (one epoch, 1496 steps of 64, ~5 min);
 #   7. join the two heads, stage 5's for the light facts and stage 6's for lead_gap, on the
-#      round-2 trunk (runs/tgcp_heads), and install the weights and their recipe (each
-#      stage's datasets, by content hash).
+#      round-2 trunk (runs/tgcp_heads);
+#   8. the green start's go at the stop line: the joined model drives (two on-policy sets of
+#      25 episodes, seeds 12 and 13, ~4 min), and scripts/calibrate_go.py writes into it the
+#      light head's level that tells a green from a red where the car stands at the line
+#      (agent.go_stop_p; under 1 min of reading); then install the weights and their recipe
+#      (each stage's datasets, by content hash).
 # The drivers of each round differ in one controller setting, for a wider spread of states.
 # Same commit + seeds give the same expert datasets; training is seeded (float rounding in
 # multi-threaded kernels can still differ across machines, and with it the on-policy sets).
@@ -37,9 +41,9 @@ tag=${1:+${1}_}
 shift $(($# > 0 ? 1 : 0))
 common=(train.val_batches=60 train.log_every=50 "$@")
 
-dagger() {  # name seed driver-settings
+dagger() {  # name seed driver-settings [episodes]
   [ -f "data/$tag$1/manifest.json" ] ||
-    $tb collect collect.episodes=50 collect.max_slots=1000 collect.seed="$2" \
+    $tb collect collect.episodes="${4:-50}" collect.max_slots=1000 collect.seed="$2" \
       collect.out="data/$tag$1" "collect.dagger.driver={name:tgcp,$3}" progress=false
 }
 round() {  # name-a seed-a settings-a name-b seed-b settings-b: two collections side by side
@@ -99,6 +103,11 @@ wait $b
     train.val_data=data/val "${common[@]}" "${head[@]}" agent.far_keep=0.1 train.out=${r}tgcp_gap
 .venv/bin/python scripts/join_fact_heads.py ${r}tgcp_heads \
   ${r}tgcp_guard:light_distance,light_stop ${r}tgcp_gap:lead_gap
+dagger calib_12 12 "checkpoint:${r}tgcp_heads/model.pt" 25 & a=$!
+dagger calib_13 13 "checkpoint:${r}tgcp_heads/model.pt" 25 & b=$!
+wait $a
+wait $b
+.venv/bin/python scripts/calibrate_go.py ${r}tgcp_heads/model.pt ${d}calib_12 ${d}calib_13 --write
 [ -n "$tag" ] && exit 0
 .venv/bin/python scripts/install_checkpoint.py runs/tgcp_heads \
   plugins/agents/checkpoints/tgcp.pt scripts/train_tgcp.sh

@@ -507,9 +507,25 @@ def test_heads_trained_alone_on_one_trunk_join_into_a_checkpoint_with_both_guard
     subprocess.run([sys.executable, script / "join_fact_heads.py", joined,
                     f"{runs[0]}:light_distance,light_stop", f"{runs[1]}:lead_gap"], check=True)
     model = joined / training.MODEL
+    # the recipe's last stage: the go at the line, calibrated, into the checkpoint
+    before = _state(model)
+    calibrate = _script("calibrate_go")
+    calibrate.write_calibration(str(model), 0.71, [str(data.val)], "calibrate_go.py ...")
+    assert _state(model).keys() == before.keys()
+    assert all(torch.equal(_state(model)[k], v) for k, v in before.items())
     subprocess.run([sys.executable, script / "install_checkpoint.py", joined,
                     tmp_path / "installed.pt", "test.sh"], check=True)
     installed = json.loads((tmp_path / "installed.json").read_text())
+    assert installed["calibration"]["go_stop_p"] == 0.71
+    assert installed["calibration"]["data"][str(data.val)]["content_hash"] == \
+        Dataset(data.val).content_hash
+    for path in (model, tmp_path / "installed.pt"):
+        calibrated = TgcpAgent(TgcpConfig(checkpoint=str(path)))
+        calibrated._load()
+        assert calibrated.go_stop_p == 0.71
+        overridden = TgcpAgent(TgcpConfig(checkpoint=str(path), go_stop_p=0.6))
+        overridden._load()
+        assert overridden.go_stop_p == 0.6
     for head in installed["heads"]:
         assert head["recipe"]["collect"]["train"]["content_hash"] == \
             Dataset(data.train).content_hash
@@ -1015,6 +1031,12 @@ def test_shipped_checkpoint_loads_with_its_recipe() -> None:
     without_gap._load()
     assert not without_gap._green
     assert shipped_recipe["command"].startswith("python scripts/join_fact_heads.py")
+    # the go at the line, calibrated on the checkpoint's own driving of new seeds
+    calibration = shipped_recipe["calibration"]
+    assert agent.go_stop_p == calibration["go_stop_p"] != TgcpConfig().guard_stop_p
+    assert {d["recipe"]["seed"] for d in calibration["data"].values()} == {12, 13}
+    assert all(d["collect"]["dagger"]["driver"]["name"] == "tgcp"
+               for d in calibration["data"].values())
     heads = shipped_recipe["heads"]
     assert [h["facts"] for h in heads] == [["light_distance", "light_stop"], ["lead_gap"]]
     assert len({h["recipe"]["init"]["digest"] for h in heads}) == 1

@@ -102,6 +102,20 @@ def load(path: str | os.PathLike[str], kind: str, plugin: str,
     return blob
 
 
+def amend(path: str | os.PathLike[str], kind: str, plugin: str, meta: dict[str, Any],
+          recipe: dict[str, Any]) -> dict[str, Any]:
+    """Rewrite the checkpoint at ``path`` with the keys of ``meta`` set in its meta and
+    those of ``recipe`` in its recipe (a setting measured on the trained model, such as a
+    threshold calibrated on held-out data); the weights and any training state stay as they
+    are. Returns the amended recipe."""
+    blob = load(path, kind, plugin)
+    blob["meta"].update(meta)
+    blob["recipe"].update(recipe)
+    save(path, kind, plugin, blob["meta"], blob["state_dict"], blob["recipe"],
+         blob.get("training"))
+    return blob["recipe"]
+
+
 def check_meta(blob: dict[str, Any], path: str | os.PathLike[str], meta: dict[str, Any],
                hint: str = "") -> None:
     """One-line :class:`CheckpointError` unless the keys of ``meta`` equal those of the

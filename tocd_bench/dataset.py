@@ -367,6 +367,13 @@ class Dataset:
     def content_hash(self) -> str:
         return str(self.manifest["content_hash"])
 
+    def summary(self) -> dict[str, Any]:
+        """What a model's recipe records of a collected set it used: ``content_hash``,
+        ``counts``, the collection's ``recipe`` and ``collect`` config (one folder)."""
+        m = self.manifest
+        return {"content_hash": m["content_hash"], "counts": m["counts"],
+                "recipe": m["recipe"], "collect": m["config"]["collect"]}
+
     def __len__(self) -> int:
         """Number of slots (samples)."""
         return int(self.manifest["counts"]["slots"])

@@ -123,8 +123,9 @@ class TgcpConfig(PluginConfig):
     # light_stop at or below go_stop_p for a go, and the light guard lets go there too.
     # Standing at the line, heads read a green above 0.5 on 35-47 % of the slots and a red
     # at 0.8-1.2 (docs/learning, "The green start at the head's own level");
-    # scripts/calibrate_go.py picks it from on-policy data the head was not trained on.
-    # null: guard_stop_p
+    # scripts/calibrate_go.py picks it from on-policy data the head was not trained on
+    # and writes it into the checkpoint (the recipe's last stage). null: the checkpoint's,
+    # else guard_stop_p
     go_stop_p: float | None = None
     go_after: int = 20  # [slots]
     go_gap: float = 5.0  # [m]
@@ -241,7 +242,8 @@ class TgcpAgent(Agent):
         def build(meta: dict[str, Any]) -> TgcpNet:
             self._meta = {"waypoint_stride": int(meta["waypoint_stride"]),
                           "ctrl_stride": int(meta["ctrl_stride"]),
-                          "affordance_scales": dict(meta.get("affordance_scales", {}))}
+                          "affordance_scales": dict(meta.get("affordance_scales", {})),
+                          "go_stop_p": meta.get("go_stop_p")}
             return TgcpNet(TgcpNetConfig(**meta["net"]))
 
         net = checkpoint.load_model(self.checkpoint_path, "agent", "tgcp", build,
@@ -381,8 +383,12 @@ class TgcpAgent(Agent):
 
     @property
     def go_stop_p(self) -> float:
-        """The light head's ``light_stop`` at or below which a car at the line has a go."""
-        return self.cfg.guard_stop_p if self.cfg.go_stop_p is None else self.cfg.go_stop_p
+        """The light head's ``light_stop`` at or below which a car at the line has a go:
+        ``agent.go_stop_p``, else the checkpoint's calibrated one, else ``guard_stop_p``."""
+        for value in (self.cfg.go_stop_p, self._meta.get("go_stop_p")):
+            if value is not None:
+                return float(value)
+        return self.cfg.guard_stop_p
 
     def _green_start_on(self) -> bool:
         if self.cfg.green_start is False:
