@@ -103,17 +103,16 @@ def load(path: str | os.PathLike[str], kind: str, plugin: str,
 
 
 def amend(path: str | os.PathLike[str], kind: str, plugin: str, meta: dict[str, Any],
-          recipe: dict[str, Any]) -> dict[str, Any]:
+          recipe: dict[str, Any]) -> Path:
     """Rewrite the checkpoint at ``path`` with the keys of ``meta`` set in its meta and
     those of ``recipe`` in its recipe (a setting measured on the trained model, such as a
     threshold calibrated on held-out data); the weights and any training state stay as they
-    are. Returns the amended recipe."""
+    are. Returns its path."""
     blob = load(path, kind, plugin)
     blob["meta"].update(meta)
     blob["recipe"].update(recipe)
-    save(path, kind, plugin, blob["meta"], blob["state_dict"], blob["recipe"],
-         blob.get("training"))
-    return blob["recipe"]
+    return save(path, kind, plugin, blob["meta"], blob["state_dict"], blob["recipe"],
+                blob.get("training"))
 
 
 def check_meta(blob: dict[str, Any], path: str | os.PathLike[str], meta: dict[str, Any],
