@@ -30,7 +30,7 @@ from pathlib import Path
 import numpy as np
 import torch
 from tocd_bench_plugins.agents._tgcp_model import TgcpNet, TgcpNetConfig
-from tocd_bench_plugins.agents.tgcp import STANDING, TgcpConfig, TgcpTraining
+from tocd_bench_plugins.agents.tgcp import TgcpConfig, TgcpTraining, standing_at_line
 
 from tocd_bench import checkpoint
 from tocd_bench.dataset import Dataset, open_datasets
@@ -44,7 +44,7 @@ def at_line_readings(net: TgcpNet, folders: list[str]) -> tuple[np.ndarray, np.n
     expert's (bool: it stops), each ``[N]``."""
     ds = open_datasets(folders)
     facts = ds.read_facts(["speed"], ["light_distance", "light_stop"])
-    keep = (facts["speed"] < STANDING) & (facts["light_distance"] < AT_LINE)
+    keep = standing_at_line(facts["light_distance"], facts["speed"], AT_LINE)
     ends = np.cumsum([s["slots"] for s in ds.shards])
     selection = [np.flatnonzero(keep[end - s["slots"]:end])
                  for s, end in zip(ds.shards, ends, strict=True)]

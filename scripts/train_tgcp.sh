@@ -46,9 +46,9 @@ dagger() {  # name seed driver-settings [episodes]
     $tb collect collect.episodes="${4:-50}" collect.max_slots=1000 collect.seed="$2" \
       collect.out="data/$tag$1" "collect.dagger.driver={name:tgcp,$3}" progress=false
 }
-round() {  # name-a seed-a settings-a name-b seed-b settings-b: two collections side by side
-  dagger "$1" "$2" "$3" & local a=$!
-  dagger "$4" "$5" "$6" & local b=$!
+round() {  # name-a seed-a settings-a name-b seed-b settings-b [episodes]: side by side
+  dagger "$1" "$2" "$3" "${7:-50}" & local a=$!
+  dagger "$4" "$5" "$6" "${7:-50}" & local b=$!
   wait $a
   wait $b
 }
@@ -103,10 +103,8 @@ wait $b
     train.val_data=data/val "${common[@]}" "${head[@]}" agent.far_keep=0.1 train.out=${r}tgcp_gap
 .venv/bin/python scripts/join_fact_heads.py ${r}tgcp_heads \
   ${r}tgcp_guard:light_distance,light_stop ${r}tgcp_gap:lead_gap
-dagger calib_12 12 "checkpoint:${r}tgcp_heads/model.pt" 25 & a=$!
-dagger calib_13 13 "checkpoint:${r}tgcp_heads/model.pt" 25 & b=$!
-wait $a
-wait $b
+round calib_12 12 "checkpoint:${r}tgcp_heads/model.pt" \
+      calib_13 13 "checkpoint:${r}tgcp_heads/model.pt" 25
 .venv/bin/python scripts/calibrate_go.py ${r}tgcp_heads/model.pt ${d}calib_12 ${d}calib_13 --write
 [ -n "$tag" ] && exit 0
 .venv/bin/python scripts/install_checkpoint.py runs/tgcp_heads \

@@ -55,6 +55,13 @@ from tocd_bench.training import Trainable
 __version__ = "3"
 
 STANDING = 0.1  # [m/s] slower than this, the car stands (green start)
+
+
+def standing_at_line(light_distance: Any, speed: Any, margin: float) -> Any:
+    """Whether the car stands (under :data:`STANDING`) within ``margin`` [m] of the stop
+    line ``light_distance`` [m] away: floats, or numpy arrays element-wise."""
+    return (speed < STANDING) & (light_distance < margin)
+
 SHIPPED = Path(__file__).resolve().parent / "checkpoints" / "tgcp.pt"
 TRAIN_HINT = ("train one with `tocd-bench train agent=tgcp train.data=DATASET`, or set "
               "agent.checkpoint=PATH")
@@ -303,8 +310,8 @@ class TgcpAgent(Agent):
             facts = {name: row[i] * scale for name, (i, scale) in self._guard.items()}
             self.last_output["facts"] = facts
             speed = float(m.speed)
-            at_line = self._green and (self._starting or (
-                speed < STANDING and facts["light_distance"] < self.cfg.guard_margin))
+            at_line = self._green and (self._starting or standing_at_line(
+                facts["light_distance"], speed, self.cfg.guard_margin))
             rule = self.guard_brakes(facts, speed, at_line=at_line)
             if rule:
                 self.last_output["guard"] = rule
@@ -374,8 +381,8 @@ class TgcpAgent(Agent):
         if self._starting:
             self._starting = go and speed < cfg.go_speed
             return self._starting
-        at_line = facts["light_distance"] < cfg.guard_margin
-        self._waited = self._waited + 1 if go and at_line and speed < STANDING else 0
+        at_line = standing_at_line(facts["light_distance"], speed, cfg.guard_margin)
+        self._waited = self._waited + 1 if go and at_line else 0
         self._starting = self._waited >= cfg.go_after
         if self._starting:
             self._waited = 0
