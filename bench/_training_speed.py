@@ -4,7 +4,8 @@ Baseline: reading batches alone (:meth:`Dataset.batches`: shard hash, PNG decode
 the loss + AdamW step on one batch held in memory; streamed: what a training run sustains,
 the batches read between steps (``train.prefetch=0``) or by a thread 4 batches ahead
 (``train.prefetch=4``). Compute and streaming in fp32 and under bf16 autocast
-(``train.precision``), fp32 the baseline of bf16.
+(``train.precision``), fp32 the baseline of bf16; compute again with the weights' moving
+average updated after each step (``train.ema_decay``), against the same precision's.
 """
 
 from __future__ import annotations
@@ -15,7 +16,13 @@ import time
 import torch
 
 from tocd_bench.dataset import Dataset
-from tocd_bench.training import PRECISIONS, Trainable, forward_precision, prefetch
+from tocd_bench.training import (
+    PRECISIONS,
+    Trainable,
+    forward_precision,
+    prefetch,
+    weights_average,
+)
 
 
 def training_speed(label: str, trainable: Trainable, data: Dataset, steps: int,
@@ -36,19 +43,26 @@ def training_speed(label: str, trainable: Trainable, data: Dataset, steps: int,
         forward_context = forward_precision(model, precision)
         opt = torch.optim.AdamW(model.parameters(), lr=1e-4)
 
-        def step(batch: dict, model=model, opt=opt, forward_context=forward_context) -> None:
+        average = weights_average(model, 0.999)
+
+        def step(batch: dict, model=model, opt=opt, forward_context=forward_context,
+                 average=None) -> None:
             with forward_context():
                 loss = trainable.loss(model, batch)["total"]
             opt.zero_grad(set_to_none=True)
             loss.backward()
             opt.step()
+            if average is not None:
+                average.update_parameters(model)
 
         step(batches[0])  # warm-up
-        t0 = time.perf_counter()
-        for _ in range(steps):
-            step(batches[0])
-        compute = steps * batch_size / (time.perf_counter() - t0)
-        print(f"  {precision + ' compute (batch in memory)':37s}: {compute:6.0f} samples/s")
+        for mean, how in ((None, "compute (batch in memory)"),
+                          (average, "compute + moving average")):
+            t0 = time.perf_counter()
+            for _ in range(steps):
+                step(batches[0], average=mean)
+            compute = steps * batch_size / (time.perf_counter() - t0)
+            print(f"  {f'{precision} {how}':37s}: {compute:6.0f} samples/s")
         for ahead in (0, 4):
             t0 = time.perf_counter()
             source = data.batches(batch_size, shuffle=True, mix=8, drop_last=True,

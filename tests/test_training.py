@@ -207,8 +207,10 @@ def test_learning_rate_schedule() -> None:
 # ------------------------------------------------------------------ resume
 
 
-def test_resume_is_exact(data, tmp_path, monkeypatch) -> None:
-    """10 steps straight vs the same run's step-5 last.pt resumed to 10: same weights.
+@pytest.mark.parametrize("average", [[], ["train.ema_decay=0.8"]], ids=["last", "ema"])
+def test_resume_is_exact(data, tmp_path, monkeypatch, average) -> None:
+    """10 steps straight vs the same run's step-5 last.pt resumed to 10: same weights,
+    and with ``train.ema_decay`` the same moving average, which is what model.pt holds.
 
     A run killed after its step-5 checkpoint leaves exactly that last.pt; the straight
     run's own is copied aside as it is written (later saves overwrite it). 120 samples
@@ -224,7 +226,7 @@ def test_resume_is_exact(data, tmp_path, monkeypatch) -> None:
     monkeypatch.setattr(training.Trainer, "_save_last", keep_every_last)
     common = [*NET, *FAST, f"train.data={data.train}", f"train.val_data={data.val}",
               "train.batch_size=16", "train.epochs=2", "train.max_steps=10", "train.lr=3e-3",
-              "train.warmup_steps=2", "train.log_every=1", "train.val_every=5"]
+              "train.warmup_steps=2", "train.log_every=1", "train.val_every=5", *average]
     straight, resumed = tmp_path / "straight", tmp_path / "resumed"
     assert main(["train", *common, f"train.out={straight}",
                  f"hydra.run.dir={tmp_path / 'job1'}"]) == 0
@@ -245,6 +247,34 @@ def test_resume_is_exact(data, tmp_path, monkeypatch) -> None:
     assert json.loads((resumed / training.RECIPE).read_text())["steps"] == 10
     # and the halfway model is not the final one (the test would be vacuous otherwise)
     assert any(not torch.equal(a[k], v) for k, v in _state(half).items())
+    last = checkpoint.load(straight / training.LAST, "agent", "tgcp")
+    trained_weights = last["state_dict"]
+    if average:  # model.pt is the average, not the last step, and resumed with it
+        mean = last["training"]["average"]
+        assert all(torch.equal(a[k], mean[f"module.{k}"]) for k in a)
+        assert int(mean["n_averaged"]) == 10
+        assert any(not torch.equal(a[k], trained_weights[k]) for k in a)
+        assert _state(resumed / training.LAST).keys() == a.keys()
+    else:
+        assert all(torch.equal(a[k], trained_weights[k]) for k in a)
+
+
+def test_weights_average_ramps_its_decay_and_follows_integer_buffers() -> None:
+    """The first update copies the model; update n + 1 moves the average toward it by
+    1 - min(decay, (1 + n) / (10 + n)); a BatchNorm's float statistics are averaged, and
+    its batch count is the model's."""
+    model = torch.nn.Sequential(torch.nn.Linear(2, 1, bias=False), torch.nn.BatchNorm1d(1))
+    mean = training.weights_average(model, decay=0.28)
+    # copy 1; ramp 2/11: 1 + 1 * 9/11; ramp 3/12: + (4 - 20/11) * 3/4; capped at 0.28:
+    # + (8 - 38/11) * 0.72
+    for value, expect in ((1.0, 1.0), (2.0, 20 / 11), (4.0, 38 / 11), (8.0, 74 / 11)):
+        with torch.no_grad():
+            model[0].weight.fill_(value)
+        model(torch.randn(4, 2))  # a training-mode pass moves the BatchNorm statistics
+        mean.update_parameters(model)
+        assert float(mean.module[0].weight[0, 0]) == pytest.approx(expect)
+    assert int(mean.module[1].num_batches_tracked) == int(model[1].num_batches_tracked) == 4
+    assert not torch.equal(mean.module[1].running_mean, model[1].running_mean)
 
 
 def test_a_read_ahead_thread_trains_the_same_weights(data, tmp_path, monkeypatch) -> None:
@@ -290,6 +320,8 @@ def test_train_errors_are_one_line(sandbox, capsys, data, trained, tmp_path) -> 
         (["train", *FAST, "train.data=x", "train.prefetch=-1"], "train.prefetch must be >= 0"),
         (["train", *FAST, "train.data=x", "train.precision=fp16"],
          "train.precision must be one of fp32, bf16, got 'fp16'"),
+        (["train", *FAST, "train.data=x", "train.ema_decay=1.5"],
+         "train.ema_decay must be in (0, 1) or null, got 1.5"),
         (["train", *FAST, f"train.data={data.train}"], "agent.net expects 96x256"),
         (["train", *net, f"train.data={data.train}", "train.batch_size=1000"],
          "fewer than one batch"),
@@ -304,6 +336,10 @@ def test_train_errors_are_one_line(sandbox, capsys, data, trained, tmp_path) -> 
           "train.epochs=4", "train.max_steps=60", "train.lr=3e-3", "train.warmup_steps=5",
           "train.precision=bf16", f"train.resume={trained.out / training.LAST}"],
          "was trained with train.precision='fp32', this run has 'bf16'"),
+        (["train", *NET, *FAST, f"train.data={data.train}", "train.batch_size=8",
+          "train.epochs=4", "train.max_steps=60", "train.lr=3e-3", "train.warmup_steps=5",
+          "train.ema_decay=0.9", f"train.resume={trained.out / training.LAST}"],
+         "was trained with train.ema_decay=None, this run has 0.9"),
     ]
     for i, (argv, message) in enumerate(cases):
         err = one_line_error(capsys, [*argv, f"hydra.run.dir=job{i}"])

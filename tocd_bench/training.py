@@ -9,8 +9,10 @@ names no plugin.
 
 Outputs in ``train.out`` (default: the job's run dir)::
 
-    last.pt       resumable checkpoint (weights, optimizer, step, history, RNG)
-    model.pt      the final weights only: what a plugin loads (``agent.checkpoint=...``)
+    last.pt       resumable checkpoint (weights, optimizer, step, history, RNG, and the
+                  weights' moving average with ``train.ema_decay``)
+    model.pt      the final weights only (their moving average with ``train.ema_decay``):
+                  what a plugin loads (``agent.checkpoint=...``)
     recipe.json   command, config, seed, dataset hashes, git commit, wall time
     curves.csv    step, split (train | val), lr, samples/s and every loss term
     curves.png    the same as a figure
@@ -50,7 +52,8 @@ LAST, MODEL, RECIPE, CURVES_CSV, CURVES_PNG = (
 # what fixes the optimisation trajectory: a resume must keep them (out, resume, val_*,
 # log_every, threads, prefetch may change)
 RESUME_MUST_MATCH = ("target", "epochs", "max_steps", "batch_size", "lr", "weight_decay",
-                     "warmup_steps", "min_lr_ratio", "grad_clip", "mix", "precision", "seed")
+                     "warmup_steps", "min_lr_ratio", "grad_clip", "mix", "precision", "ema_decay",
+                     "seed")
 PRECISIONS = ("fp32", "bf16")  # train.precision
 
 
@@ -115,6 +118,8 @@ def check_config(tc: TrainConfig) -> None:
         raise ValueError(f"train.max_steps must be >= 1 or null, got {tc.max_steps}")
     if not tc.lr > 0 or tc.weight_decay < 0 or tc.warmup_steps < 0:
         raise ValueError("train.lr must be > 0, train.weight_decay and warmup_steps >= 0")
+    if tc.ema_decay is not None and not 0 < tc.ema_decay < 1:
+        raise ValueError(f"train.ema_decay must be in (0, 1) or null, got {tc.ema_decay}")
     if tc.precision not in PRECISIONS:
         raise ValueError(f"train.precision must be one of {', '.join(PRECISIONS)}, got "
                          f"{tc.precision!r}")
@@ -155,6 +160,25 @@ def lr_at(step: int, total: int, tc: TrainConfig) -> float:
     progress = min((step - tc.warmup_steps) / span, 1.0)
     cosine = 0.5 * (1 + math.cos(math.pi * progress))
     return tc.lr * (tc.min_lr_ratio + (1 - tc.min_lr_ratio) * cosine)
+
+
+def weights_average(model: torch.nn.Module, decay: float) -> torch.optim.swa_utils.AveragedModel:
+    """An exponential moving average of ``model``'s weights and buffers (BatchNorm
+    statistics), to update after each optimiser step. Its decay ramps up as
+    ``min(decay, (1 + n) / (10 + n))`` after n updates, so that a short fine-tune averages
+    its own steps rather than the weights it started from; integer buffers (batch counts)
+    follow the model."""
+    import torch
+
+    def average(means: list[torch.Tensor], nows: list[torch.Tensor], n: torch.Tensor) -> None:
+        # called once per dtype group, so a group is all float or all integer
+        if not means[0].is_floating_point():
+            torch._foreach_copy_(means, nows)
+            return
+        n = float(n)
+        torch._foreach_lerp_(means, nows, 1 - min(decay, (1 + n) / (10 + n)))
+
+    return torch.optim.swa_utils.AveragedModel(model, multi_avg_fn=average, use_buffers=True)
 
 
 def prefetch(source: Iterator[dict[str, np.ndarray]], depth: int = 4
@@ -215,6 +239,8 @@ class Trainer:
         self.forward_context = forward_precision(self.model, tc.precision)
         self.opt = torch.optim.AdamW(self.model.parameters(), lr=tc.lr,
                                      weight_decay=tc.weight_decay)
+        self.average = None if tc.ema_decay is None else weights_average(self.model,
+                                                                          tc.ema_decay)
         self.selection = self._select()
         n_train = len(data) if self.selection is None else sum(map(len, self.selection))
         per_epoch = n_train // tc.batch_size
@@ -278,6 +304,8 @@ class Trainer:
             self.step, self.history = int(state["step"]), list(state["history"])
             self.elapsed = float(state.get("elapsed_s", 0.0))
             torch.set_rng_state(state["torch_rng"])
+            if self.average is not None:
+                self.average.load_state_dict(state["average"])
         except (KeyError, ValueError, TypeError, RuntimeError) as exc:
             raise checkpoint.CheckpointError(f"checkpoint {path}: bad training state "
                                              f"({exc})") from exc
@@ -294,8 +322,16 @@ class Trainer:
                     "history": self.history, "elapsed_s": self.elapsed,
                     "torch_rng": torch.get_rng_state(),
                     "dataset_hash": self.data.content_hash}
+        if self.average is not None:
+            training["average"] = self.average.state_dict()
         checkpoint.save(self.out / LAST, self.t.kind, self.t.plugin, self.t.meta(),
                         self.model.state_dict(), self._recipe(), training)
+
+    @property
+    def weights(self) -> torch.nn.Module:
+        """The model that validation reads and ``model.pt`` holds: the moving average with
+        ``train.ema_decay``, else the trained model itself."""
+        return self.model if self.average is None else self.average.module
 
     def _recipe(self) -> dict[str, Any]:
         return {**self.recipe, "steps": self.step, "train_wall_time_s": round(self.elapsed, 1),
@@ -321,14 +357,15 @@ class Trainer:
         assert self.val is not None
         sums: dict[str, float] = {}
         n = 0
-        self.model.eval()
+        model = self.weights
+        model.eval()
         with torch.inference_mode():
             for i, batch in enumerate(self.val.batches(self.tc.batch_size,
                                                        history=self.t.history)):
                 if self.tc.val_batches is not None and i >= self.tc.val_batches:
                     break
                 b = len(batch["image"])
-                for k, v in _scalars(self.t.loss(self.model, batch)).items():
+                for k, v in _scalars(self.t.loss(model, batch)).items():
                     sums[k] = sums.get(k, 0.0) + v * b
                 n += b
         self.model.train()
@@ -366,6 +403,8 @@ class Trainer:
                 if tc.grad_clip > 0:
                     torch.nn.utils.clip_grad_norm_(self.model.parameters(), tc.grad_clip)
                 self.opt.step()
+                if self.average is not None:
+                    self.average.update_parameters(self.model)
                 self.step += 1
                 self.elapsed += time.perf_counter() - t0
                 for k, v in _scalars(terms).items():
@@ -395,7 +434,7 @@ class Trainer:
                 bar.update(task, completed=self.step)
             batches.close()  # stops the prefetch thread now, not when collected
         checkpoint.save(self.out / MODEL, self.t.kind, self.t.plugin, self.t.meta(),
-                        self.model.state_dict(), self._recipe())
+                        self.weights.state_dict(), self._recipe())
         atomic_write(self.out / RECIPE,
                      (json.dumps(self._recipe(), indent=1, default=str) + "\n").encode())
         train_rows = [r for r in self.history if r["split"] == "train"]

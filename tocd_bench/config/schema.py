@@ -186,6 +186,9 @@ class TrainConfig:
     precision: str = "fp32"  # fp32, or bf16: training's forward passes and loss under
     # bfloat16 autocast, the model's outputs cast back to fp32 for the loss (weights,
     # gradients, optimiser and validation stay fp32)
+    ema_decay: float | None = None  # validate and save an exponential moving average of
+    # the weights with this decay per step (e.g. 0.999, ramped up over the first steps);
+    # null: the last step's weights
     seed: int = 0
     resume: str | None = None  # a last.pt to continue from
     init: str | None = None  # a model.pt / last.pt whose weights start a new run (fine-tuning)
