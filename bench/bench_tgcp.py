@@ -6,7 +6,8 @@ Inference, on real frames of a collected dataset, ``--threads`` torch threads:
 - agent: :meth:`TgcpAgent.act`, what the closed loop calls each slot (tensors from numpy,
   the network traced, frozen and optimised for inference on the current control step,
   waypoint controller, fusion, guards), median and p90 over ``--slots``; and the same with
-  ``agent.optimize=false`` (the eager network, BatchNorm folded);
+  ``agent.optimize=false`` (the eager network, BatchNorm folded); each agent warmed up and
+  timed in a loop of its own;
 - batched: the network on batches of 8 and 32 frames, ms per frame.
 
 Training, ``tocd-bench train``'s loss + AdamW step on the agent's default network
@@ -23,6 +24,7 @@ from __future__ import annotations
 import argparse
 import itertools
 import time
+from typing import Any
 
 import numpy as np
 import torch
@@ -65,26 +67,35 @@ def inference(data: Dataset, checkpoint: str | None, threads: int, slots: int) -
                 torch.tensor([int(s["command"]) for s in batch]),
                 torch.from_numpy(np.stack([s["target_point"] for s in batch])))
 
-    times_eager, times_agent, times_unoptimized = [], [], []
     with torch.inference_mode():
         for s in samples[:10]:
             eager(*tensors([s]))
+        times_eager = []
         for s in samples:
             t0 = time.perf_counter()
             eager(*tensors([s]))
             times_eager.append(time.perf_counter() - t0)
-    for s in samples:
-        obs = EdgeObservation(
-            now=0, delay=Delay(), image=s["image"],
-            measurements=Measurements(speed=float(s["speed"]), command=int(s["command"]),
-                                      target_point=s["target_point"],
-                                      timestamp=int(s["timestamp"])))
-        t0 = time.perf_counter()
-        unoptimized.act(obs)
-        t1 = time.perf_counter()
-        agent.act(obs)
-        times_agent.append(time.perf_counter() - t1)
-        times_unoptimized.append(t1 - t0)
+    observations = [EdgeObservation(
+        now=0, delay=Delay(), image=s["image"],
+        measurements=Measurements(speed=float(s["speed"]), command=int(s["command"]),
+                                  target_point=s["target_point"],
+                                  timestamp=int(s["timestamp"])))
+        for s in samples]
+
+    def act_times(acting: Any) -> list[float]:
+        # a loop of its own, warmed up, as the closed loop runs one agent: the first calls of
+        # a frozen graph profile and optimise it, and timed slot by slot between the other
+        # agent's calls the optimised one ran twice as slow (docs/learning)
+        for obs in observations[:10]:
+            acting.act(obs)
+        times = []
+        for obs in observations:
+            t0 = time.perf_counter()
+            acting.act(obs)
+            times.append(time.perf_counter() - t0)
+        return times
+
+    times_unoptimized, times_agent = act_times(unoptimized), act_times(agent)
     e50, e90 = _ms(times_eager)
     u50, u90 = _ms(times_unoptimized)
     a50, a90 = _ms(times_agent)

@@ -14,6 +14,7 @@ import json
 import shutil
 import subprocess
 import sys
+import warnings
 from dataclasses import asdict, replace
 from pathlib import Path
 from types import SimpleNamespace
@@ -155,6 +156,10 @@ def test_loss_goes_down(trained) -> None:
     assert val[-1] < val[0], val
 
 
+SLOW_BF16 = "ignore:train.precision=bf16 on a CPU without AVX-512"
+
+
+@pytest.mark.filterwarnings(SLOW_BF16)
 def test_bf16_autocast_trains_like_fp32_and_keeps_fp32_weights(data, trained,
                                                                tmp_path) -> None:
     """The `trained` run again with the forward passes under bf16 autocast: its first
@@ -178,6 +183,7 @@ def test_bf16_autocast_trains_like_fp32_and_keeps_fp32_weights(data, trained,
     assert recipe["train_config"]["precision"] == "bf16"
 
 
+@pytest.mark.filterwarnings(SLOW_BF16)
 def test_bf16_forward_casts_back_to_fp32() -> None:
     """Under :func:`training.forward_precision`'s bf16 context a layer computes in bf16 and
     the model hands fp32 to the loss; the fp32 context leaves the forward pass as it is."""
@@ -193,6 +199,22 @@ def test_bf16_forward_casts_back_to_fp32() -> None:
     assert not torch.equal(got, want) and torch.allclose(got, want, atol=0.1)
     with training.forward_precision(exact, "fp32")():
         assert torch.equal(exact(x), want)
+
+
+@pytest.mark.parametrize("capability, slow", [("AVX2", True), ("DEFAULT", True),
+                                              ("AVX512", False)])
+def test_bf16_warns_on_a_cpu_without_bf16_kernels(monkeypatch, capability, slow) -> None:
+    """bf16 autocast on a CPU whose torch capability has no native bf16 kernels warns that it
+    runs slower than fp32, and says to use fp32; fp32 never warns."""
+    monkeypatch.setattr(torch.backends.cpu, "get_cpu_capability", lambda: capability)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        training.forward_precision(torch.nn.Linear(2, 1), "bf16")
+        training.forward_precision(torch.nn.Linear(2, 1), "fp32")
+    messages = [str(w.message) for w in caught]
+    assert messages == ([f"train.precision=bf16 on a CPU without AVX-512 (torch capability "
+                         f"{capability}) has no native bf16 kernels and runs several times "
+                         f"slower than fp32: use train.precision=fp32 here"] if slow else [])
 
 
 def test_learning_rate_schedule() -> None:
@@ -272,7 +294,7 @@ def test_weights_average_ramps_its_decay_and_follows_integer_buffers() -> None:
             model[0].weight.fill_(value)
         model(torch.randn(4, 2))  # a training-mode pass moves the BatchNorm statistics
         mean.update_parameters(model)
-        assert float(mean.module[0].weight[0, 0]) == pytest.approx(expect)
+        assert mean.module[0].weight[0, 0].item() == pytest.approx(expect)
     assert int(mean.module[1].num_batches_tracked) == int(model[1].num_batches_tracked) == 4
     assert not torch.equal(mean.module[1].running_mean, model[1].running_mean)
 

@@ -29,6 +29,7 @@ import math
 import queue
 import threading
 import time
+import warnings
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -55,6 +56,9 @@ RESUME_MUST_MATCH = ("target", "epochs", "max_steps", "batch_size", "lr", "weigh
                      "warmup_steps", "min_lr_ratio", "grad_clip", "mix", "precision", "ema_decay",
                      "seed")
 PRECISIONS = ("fp32", "bf16")  # train.precision
+# torch's CPU capabilities (torch.backends.cpu.get_cpu_capability) without native bf16 kernels:
+# there autocast emulates bf16, 7 times slower than fp32 on a 2-core AVX2 EPYC (docs/learning)
+SLOW_BF16_CPUS = ("DEFAULT", "AVX2")
 
 
 class Trainable(abc.ABC):
@@ -147,6 +151,12 @@ def forward_precision(model: torch.nn.Module, precision: str
     import torch
 
     if precision == "bf16":
+        capability = torch.backends.cpu.get_cpu_capability()
+        if capability in SLOW_BF16_CPUS:
+            warnings.warn(f"train.precision=bf16 on a CPU without AVX-512 (torch capability "
+                          f"{capability}) has no native bf16 kernels and runs several times "
+                          f"slower than fp32: use train.precision=fp32 here", RuntimeWarning,
+                          stacklevel=2)
         model.register_forward_hook(_float_outputs)
         return functools.partial(torch.autocast, "cpu", dtype=torch.bfloat16)
     return contextlib.nullcontext
