@@ -328,6 +328,7 @@ def test_a_read_ahead_thread_trains_the_same_weights(data, tmp_path, monkeypatch
 # ------------------------------------------------------------------ train errors
 
 
+@pytest.mark.filterwarnings(SLOW_BF16)
 def test_train_errors_are_one_line(sandbox, capsys, data, trained, tmp_path) -> None:
     empty = tmp_path / "empty"
     empty.mkdir()
