@@ -57,7 +57,7 @@ RESUME_MUST_MATCH = ("target", "epochs", "max_steps", "batch_size", "lr", "weigh
                      "seed")
 PRECISIONS = ("fp32", "bf16")  # train.precision
 # torch's CPU capabilities (torch.backends.cpu.get_cpu_capability) without native bf16 kernels:
-# there autocast emulates bf16, 7 times slower than fp32 on a 2-core AVX2 EPYC (docs/learning)
+# there autocast emulates bf16, 7-8 times slower than fp32 on a 2-core AVX2 EPYC (docs/learning)
 SLOW_BF16_CPUS = ("DEFAULT", "AVX2")
 
 
