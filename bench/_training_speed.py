@@ -72,3 +72,24 @@ def training_speed(label: str, trainable: Trainable, data: Dataset, steps: int,
             pipeline = steps * batch_size / (time.perf_counter() - t0)
             how = "a thread reads ahead" if ahead else "read between steps"
             print(f"  {f'{precision} streamed, {how}':37s}: {pipeline:6.0f} samples/s")
+
+
+def compute_rate(model: torch.nn.Module, trainable: Trainable, batch: dict, steps: int,
+                 precision: str = "fp32", lr: float = 1e-4) -> float:
+    """Samples/s of ``steps`` steps of ``trainable``'s loss + AdamW (on the parameters that
+    need a gradient) on one batch held in memory, after a warm-up step."""
+    forward_context = forward_precision(model, precision)
+    opt = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=lr)
+
+    def step() -> None:
+        with forward_context():
+            loss = trainable.loss(model, batch)["total"]
+        opt.zero_grad(set_to_none=True)
+        loss.backward()
+        opt.step()
+
+    step()
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        step()
+    return steps * len(batch["image"]) / (time.perf_counter() - t0)

@@ -12,9 +12,10 @@ Inference, on real frames of a collected dataset, ``--threads`` torch threads:
 
 Training, ``tocd-bench train``'s loss + AdamW step on the agent's default network
 (:mod:`_training_speed`: baseline batch reading, compute on a batch in memory, streamed);
-and a guard head's step on the frozen trunk, as the recipe's head stages train it (batch 64,
-a batch in memory): baseline the whole TCP loss, against the head's own term on
-:meth:`TgcpNet.facts` (what ``agent.train_head_only`` runs), in fp32 and bf16.
+the default stem against a 4x4 patchify stem (fp32, a batch in memory), and reading PNG
+against raw frames; a guard head's step on the frozen trunk, as the recipe's head stages
+train it (batch 64, a batch in memory): baseline the whole TCP loss, against the head's own
+term on :meth:`TgcpNet.facts` (what ``agent.train_head_only`` runs), in fp32 and bf16.
 
     .venv/bin/python bench/bench_tgcp.py [--data data/val] [--checkpoint PATH] [--steps 40]
 """
@@ -22,18 +23,22 @@ a batch in memory): baseline the whole TCP loss, against the head's own term on
 from __future__ import annotations
 
 import argparse
+import copy
 import itertools
+import tempfile
 import time
+from dataclasses import replace
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
-from _training_speed import training_speed
+from _training_speed import compute_rate, training_speed
 from omegaconf import OmegaConf
 
 from tocd_bench import registry
 from tocd_bench.base import Delay, EdgeObservation, Measurements
-from tocd_bench.dataset import Dataset
+from tocd_bench.dataset import Dataset, reencode
 
 
 def _ms(samples: list[float]) -> tuple[float, float]:
@@ -118,11 +123,9 @@ def inference(data: Dataset, checkpoint: str | None, threads: int, slots: int) -
 
 
 def head_training(data: Dataset, steps: int, batch_size: int = 64) -> None:
-    from dataclasses import replace
-
     from tocd_bench_plugins.agents.tgcp import TgcpConfig, TgcpTraining
 
-    from tocd_bench.training import PRECISIONS, forward_precision
+    from tocd_bench.training import PRECISIONS
 
     base = TgcpConfig()
     cfg = replace(base, train_head_only=True,
@@ -141,25 +144,50 @@ def head_training(data: Dataset, steps: int, batch_size: int = 64) -> None:
         for name, loss_of in (("whole loss", whole), ("facts alone", trainable)):
             torch.manual_seed(0)
             model = trainable.model().train()  # the trunk frozen either way
-            forward_context = forward_precision(model, precision)
-            opt = torch.optim.AdamW([p for p in model.parameters() if p.requires_grad], lr=1e-3)
-
-            def step(model=model, opt=opt, forward_context=forward_context,
-                     loss_of=loss_of) -> None:
-                with forward_context():
-                    loss = loss_of.loss(model, batch)["total"]
-                opt.zero_grad(set_to_none=True)
-                loss.backward()
-                opt.step()
-
-            step()  # warm-up
-            t0 = time.perf_counter()
-            for _ in range(steps):
-                step()
-            rates.append(steps * batch_size / (time.perf_counter() - t0))
+            rates.append(compute_rate(model, loss_of, batch, steps, precision, lr=1e-3))
             label = f"{precision} {name}" + (" (baseline)" if name == "whole loss" else "")
             print(f"  {label:37s}: {rates[-1]:6.0f} samples/s")
         print(f"  {precision + ' speed-up':37s}: {rates[1] / rates[0]:6.2f}x")
+
+
+def stem_and_reading(data: Dataset, steps: int, batch_size: int = 32) -> None:
+    """The two costs a small trunk's training step pays on a CPU besides its convolutions:
+    the default stem's full-resolution stages against a 4x4 patchify stem (compute on a
+    batch in memory, fp32), and PNG frames against raw ones (reading alone, the same 4
+    shards re-encoded into a temporary folder)."""
+    from tocd_bench_plugins.agents._tgcp_model import TgcpNetConfig
+    from tocd_bench_plugins.agents.tgcp import TgcpConfig, TgcpTraining
+
+    patchify = TgcpNetConfig(channels=(48, 64, 96, 128), strides=(4, 2, 2, 1),
+                             kernels=(4, 3, 3, 3))
+    base = TgcpConfig()
+    batch = next(data.batches(batch_size, shuffle=True, mix=8, drop_last=True))
+    print(f"stem, fp32 loss + AdamW, batch {batch_size} in memory, {steps} steps, "
+          f"{torch.get_num_threads()} thread(s):")
+    rates = []
+    for name, net in (("default stem (baseline)", base.net), ("4x4 patchify stem", patchify)):
+        trainable = TgcpTraining(replace(base, net=net))
+        torch.manual_seed(0)
+        rates.append(compute_rate(trainable.model().train(), trainable, batch, steps))
+        print(f"  {name:37s}: {rates[-1]:6.0f} samples/s")
+    print(f"  {'patchify speed-up':37s}: {rates[1] / rates[0]:6.2f}x")
+
+    with tempfile.TemporaryDirectory() as tmp:
+        part = copy.copy(data)
+        part.shards, part.paths, part.encodings = (x[:4] for x in (
+            data.shards, data.paths, data.encodings))
+        other = "raw" if data.image_encoding == "png" else "png"
+        reencode(part, Path(tmp) / other, other)
+        sets = {data.image_encoding: part, other: Dataset(Path(tmp) / other)}
+        print(f"reading batches of {batch_size} (shard hash, frames), 4 shards:")
+        read = {}
+        for encoding in ("png", "raw"):
+            t0 = time.perf_counter()
+            n = sum(len(b["image"]) for b in sets[encoding].batches(batch_size, mix=4))
+            read[encoding] = n / (time.perf_counter() - t0)
+            label = "PNG frames (baseline)" if encoding == "png" else "raw frames"
+            print(f"  {label:37s}: {read[encoding]:6.0f} samples/s")
+        print(f"  {'raw speed-up':37s}: {read['raw'] / read['png']:6.2f}x")
 
 
 def main() -> None:
@@ -178,6 +206,7 @@ def main() -> None:
     from tocd_bench_plugins.agents.tgcp import TgcpConfig, TgcpTraining
 
     training_speed("tgcp", TgcpTraining(TgcpConfig()), data, args.steps, args.batch_size)
+    stem_and_reading(data, args.steps, args.batch_size)
     head_training(data, args.steps)
 
 

@@ -182,6 +182,48 @@ def test_corrupt_or_missing_shard_gives_one_line(tiny, tmp_path) -> None:
         Dataset(bad)
 
 
+def test_raw_frames_stream_the_same_samples_and_mix_with_png(tiny, tmp_path) -> None:
+    from tocd_bench.dataset import open_datasets, reencode
+
+    png = Dataset(tiny)
+    m = reencode(tiny, tmp_path / "raw", "raw")
+    raw = Dataset(tmp_path / "raw")
+    assert raw.image_encoding == "raw" and m["image"]["encoding"] == "raw"
+    assert m["recipe"]["reencoded_from"] == png.content_hash != raw.content_hash
+    assert m["counts"]["image_bytes"] == len(png) * int(np.prod(png.image_shape))
+    with np.load(tmp_path / "raw" / "shard-00000.npz") as z:
+        assert "png" not in z.files and z["frames"].shape == (60, *png.image_shape)
+    for a, b in zip(png.samples(history=[3]), raw.samples(history=[3]), strict=True):
+        assert a.keys() == b.keys()
+        assert all(np.array_equal(np.asarray(a[k]), np.asarray(b[k])) for k in a)
+    both = open_datasets([tmp_path / "raw", tiny])
+    images = [s["image"] for s in both.samples()]
+    assert len(images) == 2 * len(png)
+    assert np.array_equal(images[0], images[len(png)])  # the same first frame, read both ways
+    back = reencode(tmp_path / "raw", tmp_path / "back", "png")
+    assert back["content_hash"] == png.content_hash  # PNG again: the collected bytes
+
+
+def test_bad_raw_frames_and_encodings_give_one_line(tiny, tmp_path) -> None:
+    from tocd_bench.dataset import DatasetWriter, reencode
+
+    reencode(tiny, tmp_path / "raw", "raw")
+    manifest = json.loads((tmp_path / "raw" / MANIFEST).read_text())
+    manifest["image"]["shape"] = [8, 8, 3]  # frames no longer match
+    (tmp_path / "raw" / MANIFEST).write_text(json.dumps(manifest))
+    with pytest.raises(DatasetError, match=r"shard-00000.npz: frames do not match"):
+        Dataset(tmp_path / "raw").load_shard(0)
+    manifest["image"]["encoding"] = "webp"
+    (tmp_path / "raw" / MANIFEST).write_text(json.dumps(manifest))
+    with pytest.raises(DatasetError, match="image encoding 'webp' is not one of png, raw"):
+        Dataset(tmp_path / "raw")
+    with pytest.raises(ValueError, match="image encoding 'webp'"):
+        DatasetWriter(tmp_path / "w", (8, 8, 3), 40, 25, image_encoding="webp")
+    with pytest.raises(Exception, match="collect.image_encoding must be one of png, raw"):
+        _collect([*TINY, "collect.image_encoding=webp", f"collect.out={tmp_path / 'c'}",
+                  f"hydra.run.dir={tmp_path / 'job'}"])
+
+
 def test_refuses_to_write_over_a_dataset(tiny, tmp_path) -> None:
     with pytest.raises(Exception, match="already holds a dataset"):
         _collect([*TINY, "collect.episodes=1", f"collect.out={tiny}",

@@ -261,7 +261,28 @@ def test_same_seed_same_outputs():
     assert all(torch.equal(outs[0][k], outs[1][k]) for k in outs[0])
 
 
+def test_a_patchify_stem_maps_each_patch_to_one_cell():
+    cfg = TgcpNetConfig(channels=(48, 64, 96, 128), strides=(4, 2, 2, 1), kernels=(4, 3, 3, 3))
+    net = TgcpNet(cfg).eval()
+    stem = net.encoder.net[0]
+    assert stem.kernel_size == stem.stride == (4, 4) and stem.padding == (0, 0)
+    image = torch.rand(1, 3, cfg.image_height, cfg.image_width)
+    with torch.no_grad():
+        fmap, _ = net.encoder(image)
+        assert tuple(fmap.shape[2:]) == cfg.feature_size() == TgcpNetConfig().feature_size()
+        first = net.encoder.net[:3](image)  # conv, BatchNorm, ReLU of the stem
+        image[..., 4:, :] = 0.0  # pixels outside the first row of patches
+        assert torch.equal(net.encoder.net[:3](image)[..., 0, :], first[..., 0, :])
+        out = net(*_inputs(cfg, 2))
+    assert out["waypoints"].shape == (2, cfg.n_waypoints, 2)
+
+
 def test_bad_config_and_inputs_raise_one_line():
+    with pytest.raises(ValueError, match="an even one equal to its stride") as err:
+        TgcpNet(TgcpNetConfig(kernels=(4, 3, 3, 3, 3)))
+    assert "\n" not in str(err.value)
+    with pytest.raises(ValueError, match="kernels \\(3, 3\\) must give each of the 5 stages"):
+        TgcpNet(TgcpNetConfig(kernels=(3, 3)))
     with pytest.raises(ValueError, match="too small for the encoder") as err:
         TgcpNet(TgcpNetConfig(image_height=8, image_width=256))
     assert "\n" not in str(err.value)

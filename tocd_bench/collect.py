@@ -39,7 +39,7 @@ from omegaconf import DictConfig, OmegaConf
 
 from tocd_bench.base import Action, Agent, Delay, EdgeObservation, World
 from tocd_bench.config.schema import CollectConfig, DaggerConfig, PerturbConfig
-from tocd_bench.dataset import MANIFEST, DatasetError, DatasetWriter
+from tocd_bench.dataset import IMAGE_ENCODINGS, MANIFEST, DatasetError, DatasetWriter
 from tocd_bench.loop import episode_end, episode_seed
 from tocd_bench.progress import progress_bar
 from tocd_bench.results import collect_versions
@@ -65,6 +65,9 @@ def check_config(cc: CollectConfig) -> None:
         raise ValueError(f"collect.episodes must be >= 1, got {cc.episodes}")
     if cc.max_slots is not None and cc.max_slots < 1:
         raise ValueError(f"collect.max_slots must be >= 1 or null, got {cc.max_slots}")
+    if cc.image_encoding not in IMAGE_ENCODINGS:
+        raise ValueError(f"collect.image_encoding must be one of {', '.join(IMAGE_ENCODINGS)}, "
+                         f"got {cc.image_encoding!r}")
     if cc.future_slots < 1:
         raise ValueError(f"collect.future_slots must be >= 1, got {cc.future_slots}")
     if len(cc.routes) != 2 or not 0 <= cc.routes[0] < cc.routes[1]:
@@ -266,7 +269,7 @@ def record_episodes(
             if writer is None:
                 writer = DatasetWriter(folder, data.images[0].shape,
                                        data.arrays["waypoints"].shape[1], cc.future_slots,
-                                       labeller_affordances(agent))
+                                       labeller_affordances(agent), cc.image_encoding)
             settle()
             ids = {k: ep[k] for k in ("town", "route", "weather", "episode", "seed")}
             pending = (pool.submit(writer.add_episode, ids, data.arrays, data.images), data.row)

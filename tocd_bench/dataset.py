@@ -3,7 +3,7 @@
 A dataset is a folder::
 
     manifest.json          format, counts, fields, shard list (file, sha256, ids), config, recipe
-    shard-00000.npz        one episode: per-slot arrays + the frames as PNG
+    shard-00000.npz        one episode: per-slot arrays + the frames (PNG, or raw pixels)
     shard-00001.npz        ...
 
 Each shard is a zip of ``.npy`` members (``numpy.load`` reads it), written with fixed
@@ -11,11 +11,16 @@ timestamps so that the same episode gives the same bytes, and atomically (a
 temporary file, then ``os.replace``); the manifest is written last, so a folder
 without one is an unfinished collection. Members, ``n`` the episode's slots:
 
-- ``png`` ``[bytes]`` uint8: the frames, each a lossless PNG, concatenated (OpenCV,
-  zlib level 1, RLE strategy, SUB filter: ~45 KB for a 96 x 256 frame of the pymunk
-  town with its camera noise against 74 KB raw, 0.7 ms to encode, 0.45 ms to decode;
-  the default filter choice saves 2 % and costs 1.3 ms);
-  ``png_offsets`` ``[n + 1]`` int64: frame i is ``png[offsets[i]:offsets[i + 1]]``;
+- the frames, in the manifest's ``image.encoding``:
+
+  - ``png`` (the default): ``png`` ``[bytes]`` uint8, each frame a lossless PNG,
+    concatenated (OpenCV, zlib level 1, RLE strategy, SUB filter: ~45 KB for a 96 x 256
+    frame of the pymunk town with its camera noise against 74 KB raw, 0.7 ms to encode,
+    0.45-0.8 ms to decode; the default filter choice saves 2 % and costs 1.3 ms);
+    ``png_offsets`` ``[n + 1]`` int64: frame i is ``png[offsets[i]:offsets[i + 1]]``;
+  - ``raw``: ``frames`` ``[n, H, W, 3]`` uint8, the pixels themselves: 1.6 times the
+    disk, and nothing to decode, which is up to a third of a small network's training step
+    on two cores (docs/learning);
 - one array ``[n, *shape]`` per entry of :func:`slot_fields` (m_t, the labeller's
   action and plan, the executed command, the perturbation flag, the future actions, and
   the labeller's scene facts when it has any: ``affordances``, named in the manifest).
@@ -49,7 +54,7 @@ from tocd_bench.results import atomic_write
 FORMAT = "tocd-bench-dataset"
 VERSION = 1
 MANIFEST = "manifest.json"
-IMAGE_ENCODING = "png"
+IMAGE_ENCODINGS = ("png", "raw")
 _ZIP_TIME = (1980, 1, 1, 0, 0, 0)  # fixed member timestamps: same content, same bytes
 _IDS = ("town", "route", "weather", "episode")  # per-shard ids every sample carries
 
@@ -189,10 +194,16 @@ class DatasetWriter:
         ``(H, W, 3)`` of every frame.
     plan_slots, future_slots, affordances :
         See :func:`slot_fields`.
+    image_encoding : str
+        How the shards store the frames, one of :data:`IMAGE_ENCODINGS` (module docstring).
     """
 
     def __init__(self, folder: str | os.PathLike[str], image_shape: tuple[int, int, int],
-                 plan_slots: int, future_slots: int, affordances: Sequence[str] = ()) -> None:
+                 plan_slots: int, future_slots: int, affordances: Sequence[str] = (),
+                 image_encoding: str = "png") -> None:
+        if image_encoding not in IMAGE_ENCODINGS:
+            raise ValueError(f"image encoding {image_encoding!r} is not one of "
+                             f"{', '.join(IMAGE_ENCODINGS)}")
         self.folder = Path(folder)
         if (self.folder / MANIFEST).exists():
             raise DatasetError(f"{self.folder / MANIFEST} exists: {self.folder} already holds "
@@ -202,6 +213,7 @@ class DatasetWriter:
         self.fields = slot_fields(plan_slots, future_slots, affordances)
         self.affordances = list(affordances)
         self.future_slots = future_slots
+        self.image_encoding = image_encoding
         self.shards: list[dict[str, Any]] = []
         self.bytes_images = 0
 
@@ -239,23 +251,27 @@ class DatasetWriter:
         extra = set(arrays) - set(self.fields)
         if extra:
             raise ValueError(f"unknown episode arrays {sorted(extra)}")
-        blobs = []
         for image in images:
             if image.shape != self.image_shape or image.dtype != np.uint8:
                 raise ValueError(f"frame {image.shape} {image.dtype}, expected "
                                  f"{self.image_shape} uint8")
-            blobs.append(encode_image(image))
-        offsets = np.zeros(n + 1, np.int64)
-        offsets[1:] = np.cumsum([len(b) for b in blobs])
-        data = _zip_arrays({"png": np.frombuffer(b"".join(blobs), np.uint8),
-                            "png_offsets": offsets, **out})
+        frames = self._frame_arrays(images)
+        data = _zip_arrays({**frames, **out})
         name = f"shard-{len(self.shards):05d}.npz"
         atomic_write(self.folder / name, data)
-        self.bytes_images += int(offsets[-1])
+        self.bytes_images += int(sum(a.nbytes for k, a in frames.items() if k != "png_offsets"))
         entry = {"file": name, "sha256": _sha256(data), "bytes": len(data), "slots": n,
                  "perturbed_slots": int(out["perturbed"].sum()), **ids}
         self.shards.append(entry)
         return entry
+
+    def _frame_arrays(self, images: Sequence[np.ndarray]) -> dict[str, np.ndarray]:
+        if self.image_encoding == "raw":
+            return {"frames": np.stack(images)}
+        blobs = [encode_image(image) for image in images]
+        offsets = np.zeros(len(blobs) + 1, np.int64)
+        offsets[1:] = np.cumsum([len(b) for b in blobs])
+        return {"png": np.frombuffer(b"".join(blobs), np.uint8), "png_offsets": offsets}
 
     def finish(self, config: dict[str, Any], recipe: dict[str, Any]) -> dict[str, Any]:
         """Write ``manifest.json`` (atomically, last); returns the manifest."""
@@ -279,7 +295,7 @@ class DatasetWriter:
             "content_hash": content_hash(self.shards),
             "counts": counts,
             "image": {"shape": list(self.image_shape), "dtype": "uint8",
-                      "encoding": IMAGE_ENCODING},
+                      "encoding": self.image_encoding},
             "fields": {k: {"dtype": v.dtype, "shape": list(v.shape), "doc": v.doc}
                        for k, v in self.fields.items()},
             "future_slots": self.future_slots,
@@ -339,11 +355,15 @@ class Dataset:
             self.fields = {k: FieldSpec(v["dtype"], tuple(v["shape"]))
                            for k, v in m["fields"].items()}
             self.image_shape = tuple(int(v) for v in m["image"]["shape"])
+            self.image_encoding = str(m["image"].get("encoding", "png"))
             counts = m["counts"]
             for s in shards:
                 _ = s["file"], s["sha256"], s["bytes"], s["slots"], *(s[k] for k in _IDS)
         except (KeyError, TypeError, ValueError) as exc:
             raise DatasetError(f"{path}: malformed manifest (missing or bad {exc})") from exc
+        if self.image_encoding not in IMAGE_ENCODINGS:
+            raise DatasetError(f"{path}: image encoding {self.image_encoding!r} is not one of "
+                               f"{', '.join(IMAGE_ENCODINGS)} (written by a newer version?)")
         if content_hash(shards) != m.get("content_hash"):
             raise DatasetError(f"{path}: content_hash does not match its shard list")
         if counts.get("episodes") != len(shards) or \
@@ -360,6 +380,7 @@ class Dataset:
         self.affordances = [str(a) for a in m.get("affordances", [])]  # older sets: none
         self.shards = shards
         self.paths = [self.folder / s["file"] for s in shards]
+        self.encodings = [self.image_encoding] * len(shards)  # per shard: a union mixes them
         if verify:
             self.verify()
 
@@ -394,8 +415,8 @@ class Dataset:
             self._read(i)
 
     def load_shard(self, i: int) -> dict[str, Any]:
-        """Shard ``i`` checked and parsed: field arrays ``[n, ...]``, ``png`` and
-        ``png_offsets`` (frames still encoded), and its ids."""
+        """Shard ``i`` checked and parsed: field arrays ``[n, ...]``, the frames as stored
+        (``png`` and ``png_offsets``, still encoded, or ``frames``), and its ids."""
         s, f = self.shards[i], self.paths[i]
         try:
             with np.load(io.BytesIO(self._read(i)), allow_pickle=False) as z:
@@ -409,12 +430,26 @@ class Dataset:
                 got = "missing" if a is None else f"{a.dtype} {a.shape}"
                 raise DatasetError(f"shard {f}: field {name!r} is {got}, manifest says "
                                    f"{spec.dtype} {(n, *spec.shape)}")
-        offsets = arrays.get("png_offsets")
-        if offsets is None or offsets.shape != (n + 1,) or "png" not in arrays \
-                or offsets[-1] != arrays["png"].size:
-            raise DatasetError(f"shard {f}: frame index does not match its frames")
+        if self.encodings[i] == "raw":
+            frames = arrays.get("frames")
+            if frames is None or frames.dtype != np.uint8 or \
+                    frames.shape != (n, *self.image_shape):
+                raise DatasetError(f"shard {f}: frames do not match the manifest's "
+                                   f"{n} x {self.image_shape} uint8")
+        else:
+            offsets = arrays.get("png_offsets")
+            if offsets is None or offsets.shape != (n + 1,) or "png" not in arrays \
+                    or offsets[-1] != arrays["png"].size:
+                raise DatasetError(f"shard {f}: frame index does not match its frames")
         arrays.update({k: s[k] for k in _IDS})
         return arrays
+
+    def frame(self, shard: dict[str, Any], t: int) -> np.ndarray:
+        """Frame ``t`` of a shard from :meth:`load_shard`: ``[H, W, 3]`` uint8 RGB."""
+        if "frames" in shard:
+            return shard["frames"][t]
+        o = shard["png_offsets"]
+        return decode_image(shard["png"][o[t]:o[t + 1]])
 
     def read_fields(self, i: int, names: Sequence[str]) -> dict[str, np.ndarray]:
         """Some per-slot arrays of shard ``i``, read without its frames or a hash check
@@ -485,12 +520,10 @@ class Dataset:
             loaded = [self.load_shard(i) for i in members]
             for j, t in index:
                 sh = loaded[j]
-                o = sh["png_offsets"]
-                sample = {"image": decode_image(sh["png"][o[t]:o[t + 1]])}
+                sample = {"image": self.frame(sh, t)}
                 if history:
                     past = [max(t - int(k), 0) for k in history]
-                    sample["image_history"] = np.stack(
-                        [decode_image(sh["png"][o[p]:o[p + 1]]) for p in past])
+                    sample["image_history"] = np.stack([self.frame(sh, p) for p in past])
                 sample.update({k: sh[k][t] for k in self.fields})
                 sample.update({k: sh[k] for k in _IDS})
                 sample["slot"] = t
@@ -513,6 +546,30 @@ class Dataset:
                 chunk = []
         if chunk and not drop_last:
             yield _stack(chunk)
+
+
+def reencode(source: Dataset | str | os.PathLike[str], folder: str | os.PathLike[str],
+             image_encoding: str, on_shard: Any = None) -> dict[str, Any]:
+    """Copy the dataset ``source`` (a folder, or an open one) into ``folder`` with its
+    frames stored as ``image_encoding``: the same frames and per-slot arrays, so another
+    content hash; the manifest keeps the collection's config and recipe and names the
+    source's hash (``recipe.reencoded_from``). ``on_shard()`` is called after each shard.
+    Returns the new manifest."""
+    # each shard's hash is checked as it is read
+    src = source if isinstance(source, Dataset) else Dataset(source, verify=False)
+    writer = DatasetWriter(folder, src.image_shape, src.fields["waypoints"].shape[0],
+                           int(src.manifest["future_slots"]), src.affordances, image_encoding)
+    derived = ("future_actions", "future_mask")
+    entry_keys = ("file", "sha256", "bytes", "slots", "perturbed_slots")
+    for i, entry in enumerate(src.shards):
+        shard = src.load_shard(i)
+        ids = {k: v for k, v in entry.items() if k not in entry_keys}
+        arrays = {k: shard[k] for k in src.fields if k not in derived}
+        writer.add_episode(ids, arrays, [src.frame(shard, t) for t in range(entry["slots"])])
+        if on_shard is not None:
+            on_shard()
+    recipe = {**src.manifest["recipe"], "reencoded_from": src.content_hash}
+    return writer.finish(src.manifest["config"], recipe)
 
 
 def open_datasets(folders: str | os.PathLike[str] | Sequence[str | os.PathLike[str]],
@@ -554,6 +611,7 @@ def open_datasets(folders: str | os.PathLike[str] | Sequence[str | os.PathLike[s
     union.folder = Path(" + ".join(str(d.folder) for d in parts))
     union.shards = [s for d in parts for s in d.shards]
     union.paths = [p for d in parts for p in d.paths]
+    union.encodings = [e for d in parts for e in d.encodings]
     union.manifest = {**first.manifest, "counts": _sum_counts([d.manifest["counts"]
                                                                 for d in parts]),
                       "content_hash": _sha256("+".join(d.content_hash for d in parts).encode()),

@@ -35,9 +35,17 @@ class TgcpNetConfig:
     frame_stride : int
         Slots between stacked frames (10: 0.5 s).
     channels : tuple[int, ...]
-        Output channels of each conv stage (3x3 conv + BatchNorm + ReLU).
+        Output channels of each conv stage (conv + BatchNorm + ReLU).
     strides : tuple[int, ...]
         Stride of each conv stage, same length as ``channels``.
+    kernels : tuple[int, ...]
+        Kernel side of each conv stage; empty: 3 everywhere. An odd kernel is padded to keep
+        ``ceil(n / stride)`` cells; an even one must equal its stride: a patchify stage
+        (ConvNeXt's stem) that maps each ``k x k`` patch to a cell without overlap. A 4x4
+        patchify stem with 48 channels, as many as a patch's pixels, replaces the default's
+        first two stages and their 48 x 128 map, about half of the training step on a
+        CPU: it trains 1.75 times faster and, in one recipe run, drove far worse
+        (docs/learning, "A 4x4 patchify stem").
     min_feature_size : int
         Smallest allowed side of the final feature map [cells]; attention needs a grid.
     spatial_channels : int
@@ -86,6 +94,7 @@ class TgcpNetConfig:
     frame_stride: int = 10  # [slots]
     channels: tuple[int, ...] = (32, 48, 64, 96, 128)
     strides: tuple[int, ...] = (2, 2, 2, 2, 1)
+    kernels: tuple[int, ...] = ()
     min_feature_size: int = 2
     spatial_channels: int = 16
     measurement_dim: int = 64
@@ -103,16 +112,29 @@ class TgcpNetConfig:
     def feature_size(self) -> tuple[int, int]:
         """Height and width of the encoder's final feature map [cells]."""
         h, w = self.image_height, self.image_width
-        for s in self.strides:
-            # 3x3 conv, padding 1: out = floor((n - 1) / s) + 1
-            h, w = (h - 1) // s + 1, (w - 1) // s + 1
+        for k, s in zip(self.stage_kernels(), self.strides, strict=True):
+            if k % 2:  # padding (k - 1) / 2: out = floor((n - 1) / s) + 1
+                h, w = (h - 1) // s + 1, (w - 1) // s + 1
+            else:  # patchify, k == s, no padding: out = floor(n / s)
+                h, w = h // s, w // s
         return h, w
+
+    def stage_kernels(self) -> tuple[int, ...]:
+        """Kernel side of each conv stage (``kernels``, or 3 for every stage)."""
+        return tuple(self.kernels) or (3,) * len(self.strides)
 
     def validate(self) -> None:
         """Raise a one-line ``ValueError`` for an inconsistent config."""
         if len(self.channels) != len(self.strides) or not self.channels:
             raise ValueError(f"channels {self.channels} and strides {self.strides} must be "
                              "non-empty and of equal length")
+        kernels = self.stage_kernels()
+        if len(kernels) != len(self.strides) or any(
+                k < 1 or (k % 2 == 0 and k != s)
+                for k, s in zip(kernels, self.strides, strict=False)):  # lengths: just above
+            raise ValueError(f"kernels {tuple(self.kernels)} must give each of the "
+                             f"{len(self.strides)} stages an odd side, or an even one equal to "
+                             f"its stride (strides {tuple(self.strides)})")
         h, w = self.feature_size()
         if min(h, w) < self.min_feature_size:
             raise ValueError(f"image {self.image_height}x{self.image_width} is too small for the "
@@ -176,8 +198,9 @@ class ImageEncoder(nn.Module):
         super().__init__()
         layers: list[nn.Module] = []
         c_in = 3 * cfg.frames
-        for c_out, s in zip(cfg.channels, cfg.strides, strict=True):
-            layers += [nn.Conv2d(c_in, c_out, 3, stride=s, padding=1, bias=False),
+        for c_out, s, k in zip(cfg.channels, cfg.strides, cfg.stage_kernels(), strict=True):
+            layers += [nn.Conv2d(c_in, c_out, k, stride=s, padding=k // 2 if k % 2 else 0,
+                                 bias=False),
                        nn.BatchNorm2d(c_out), nn.ReLU(inplace=True)]
             c_in = c_out
         self.net = nn.Sequential(*layers)

@@ -189,6 +189,8 @@ def _meta(cfg: TgcpConfig) -> dict[str, Any]:
         del net["affordance_inputs"]  # the same
     if cfg.net.affordance_source == "features":
         del net["affordance_source"]  # the same
+    if not cfg.net.kernels:
+        del net["kernels"]  # the same: 3x3 everywhere
     return meta
 
 

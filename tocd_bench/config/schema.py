@@ -143,6 +143,8 @@ class CollectConfig:
     future_slots: int = 30  # [slots] K of the future actions recorded per slot (>= 25)
     seed: int = 0  # base of every episode seed
     out: str | None = None  # dataset folder; null: the job's Hydra run dir
+    image_encoding: str = "png"  # frames on disk: png (lossless, ~45 KB a frame) or raw
+    # (74 KB, nothing to decode when training: tocd_bench.dataset)
     perturb: PerturbConfig = field(default_factory=PerturbConfig)
     dagger: DaggerConfig = field(default_factory=DaggerConfig)
 
