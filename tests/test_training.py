@@ -1254,3 +1254,17 @@ def test_probe_light_rows_count_the_head_stops_where_the_expert_goes():
     assert rows[(20, 30)][0] == 0 and np.isnan(rows[(20, 30)][1:]).all()
     no_head = probe.bin_rows({**test, "head": np.empty(0)}, -head)
     assert no_head[0][4] == 0.0 and np.isnan(no_head[0][5:]).all()
+
+
+def test_conv_kernels_enter_a_checkpoints_meta_only_when_set(tmp_path) -> None:
+    assert "kernels" not in TgcpTraining(TgcpConfig()).meta()["net"]  # older checkpoints load
+    patchify = TgcpConfig(net=TgcpNetConfig(channels=(48, 64, 96, 128), strides=(4, 2, 2, 1),
+                                            kernels=(4, 3, 3, 3)))
+    torch.manual_seed(0)
+    path = checkpoint.save(tmp_path / "patchify.pt", "agent", "tgcp",
+                           TgcpTraining(patchify).meta(), TgcpNet(patchify.net).state_dict(), {})
+    agent = TgcpAgent(TgcpConfig(checkpoint=str(path)))
+    agent._load()
+    assert agent._net.cfg.stage_kernels() == (4, 3, 3, 3)
+    with pytest.raises(checkpoint.CheckpointError, match="kernels"):  # train.init's check
+        checkpoint.load(path, "agent", "tgcp", TgcpTraining(TgcpConfig()).meta())
