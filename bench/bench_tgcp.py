@@ -23,7 +23,6 @@ term on :meth:`TgcpNet.facts` (what ``agent.train_head_only`` runs), in fp32 and
 from __future__ import annotations
 
 import argparse
-import copy
 import itertools
 import tempfile
 import time
@@ -154,7 +153,7 @@ def stem_and_reading(data: Dataset, steps: int, batch_size: int = 32) -> None:
     """The two costs a small trunk's training step pays on a CPU besides its convolutions:
     the default stem's full-resolution stages against a 4x4 patchify stem (compute on a
     batch in memory, fp32), and PNG frames against raw ones (reading alone, the same 4
-    shards re-encoded into a temporary folder)."""
+    shards copied both ways into a temporary folder)."""
     from tocd_bench_plugins.agents._tgcp_model import TgcpNetConfig
     from tocd_bench_plugins.agents.tgcp import TgcpConfig, TgcpTraining
 
@@ -173,19 +172,17 @@ def stem_and_reading(data: Dataset, steps: int, batch_size: int = 32) -> None:
     print(f"  {'patchify speed-up':37s}: {rates[1] / rates[0]:6.2f}x")
 
     with tempfile.TemporaryDirectory() as tmp:
-        part = copy.copy(data)
-        part.shards, part.paths, part.encodings = (x[:4] for x in (
-            data.shards, data.paths, data.encodings))
-        other = "raw" if data.image_encoding == "png" else "png"
-        reencode(part, Path(tmp) / other, other)
-        sets = {data.image_encoding: part, other: Dataset(Path(tmp) / other)}
-        print(f"reading batches of {batch_size} (shard hash, frames), 4 shards:")
-        read = {}
+        first = range(min(4, len(data.shards)))
+        sets = {}
         for encoding in ("png", "raw"):
+            reencode(data, Path(tmp) / encoding, encoding, shards=first)
+            sets[encoding] = Dataset(Path(tmp) / encoding)
+        print(f"reading batches of {batch_size} (shard hash, frames), {len(first)} shards:")
+        read = {}
+        for encoding, label in (("png", "PNG frames (baseline)"), ("raw", "raw frames")):
             t0 = time.perf_counter()
             n = sum(len(b["image"]) for b in sets[encoding].batches(batch_size, mix=4))
             read[encoding] = n / (time.perf_counter() - t0)
-            label = "PNG frames (baseline)" if encoding == "png" else "raw frames"
             print(f"  {label:37s}: {read[encoding]:6.0f} samples/s")
         print(f"  {'raw speed-up':37s}: {read['raw'] / read['png']:6.2f}x")
 

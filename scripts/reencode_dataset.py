@@ -22,11 +22,10 @@ def main() -> int:
     parser.add_argument("--encoding", choices=IMAGE_ENCODINGS, default="raw")
     args = parser.parse_args()
     try:
-        shards = len(Dataset(args.source, verify=False).shards)
+        source = Dataset(args.source, verify=False)
         with progress_bar(True, "shards") as bar:
-            task = bar.add_task("re-encoding", total=shards)
-            manifest = reencode(args.source, args.out, args.encoding,
-                                lambda: bar.advance(task))
+            task = bar.add_task("re-encoding", total=len(source.shards))
+            manifest = reencode(source, args.out, args.encoding, lambda: bar.advance(task))
     except DatasetError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 1

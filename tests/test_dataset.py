@@ -202,6 +202,9 @@ def test_raw_frames_stream_the_same_samples_and_mix_with_png(tiny, tmp_path) -> 
     assert np.array_equal(images[0], images[len(png)])  # the same first frame, read both ways
     back = reencode(tmp_path / "raw", tmp_path / "back", "png")
     assert back["content_hash"] == png.content_hash  # PNG again: the collected bytes
+    part = reencode(png, tmp_path / "part", "png", shards=[1])
+    assert part["recipe"]["reencoded_shards"] == [1]
+    assert [s["sha256"] for s in part["shards"]] == [png.shards[1]["sha256"]]  # shard 1 alone
 
 
 def test_bad_raw_frames_and_encodings_give_one_line(tiny, tmp_path) -> None:

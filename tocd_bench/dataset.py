@@ -42,7 +42,7 @@ import io
 import json
 import os
 import zipfile
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -549,26 +549,30 @@ class Dataset:
 
 
 def reencode(source: Dataset | str | os.PathLike[str], folder: str | os.PathLike[str],
-             image_encoding: str, on_shard: Any = None) -> dict[str, Any]:
+             image_encoding: str, on_shard: Callable[[], None] | None = None,
+             shards: Sequence[int] | None = None) -> dict[str, Any]:
     """Copy the dataset ``source`` (a folder, or an open one) into ``folder`` with its
     frames stored as ``image_encoding``: the same frames and per-slot arrays, so another
     content hash; the manifest keeps the collection's config and recipe and names the
-    source's hash (``recipe.reencoded_from``). ``on_shard()`` is called after each shard.
-    Returns the new manifest."""
+    source's hash (``recipe.reencoded_from``, and ``recipe.reencoded_shards`` when
+    ``shards``, indices into the source's shard list, copies only those).
+    ``on_shard()`` is called after each shard. Returns the new manifest."""
     # each shard's hash is checked as it is read
     src = source if isinstance(source, Dataset) else Dataset(source, verify=False)
     writer = DatasetWriter(folder, src.image_shape, src.fields["waypoints"].shape[0],
                            int(src.manifest["future_slots"]), src.affordances, image_encoding)
     derived = ("future_actions", "future_mask")
     entry_keys = ("file", "sha256", "bytes", "slots", "perturbed_slots")
-    for i, entry in enumerate(src.shards):
-        shard = src.load_shard(i)
+    for i in range(len(src.shards)) if shards is None else shards:
+        shard, entry = src.load_shard(i), src.shards[i]
         ids = {k: v for k, v in entry.items() if k not in entry_keys}
         arrays = {k: shard[k] for k in src.fields if k not in derived}
         writer.add_episode(ids, arrays, [src.frame(shard, t) for t in range(entry["slots"])])
         if on_shard is not None:
             on_shard()
     recipe = {**src.manifest["recipe"], "reencoded_from": src.content_hash}
+    if shards is not None:
+        recipe["reencoded_shards"] = [int(i) for i in shards]
     return writer.finish(src.manifest["config"], recipe)
 
 

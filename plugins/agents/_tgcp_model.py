@@ -44,7 +44,7 @@ class TgcpNetConfig:
         (ConvNeXt's stem) that maps each ``k x k`` patch to a cell without overlap. A 4x4
         patchify stem with 48 channels, as many as a patch's pixels, replaces the default's
         first two stages and their 48 x 128 map, about half of the training step on a
-        CPU: it trains 1.75 times faster and, in one recipe run, drove far worse
+        CPU: it trains 1.75-1.82 times faster and, in one recipe run, drove far worse
         (docs/learning, "A 4x4 patchify stem").
     min_feature_size : int
         Smallest allowed side of the final feature map [cells]; attention needs a grid.
