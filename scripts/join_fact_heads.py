@@ -4,8 +4,9 @@
 
 writes OUT_DIR/model.pt with the heads of each RUN_DIR's model.pt that predict a fact named
 there, each kept for those facts (a RUN_DIR may be an earlier join), and OUT_DIR/recipe.json
-with each part's training recipe; install it with scripts/install_checkpoint.py as a
-trained run.
+with each part's training recipe; the part whose head predicts light_stop gives its
+calibrated go level (scripts/calibrate_go.py), if it has one. Install it with
+scripts/install_checkpoint.py as a trained run.
 """
 
 from __future__ import annotations

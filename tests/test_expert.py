@@ -174,7 +174,7 @@ def test_plan_reports_the_scene_facts_it_read():
     agent = expert()
     agent.reset(route)
     assert agent.affordances == ("light_distance", "light_stop", "lead_gap", "lead_speed",
-                                 "ped_gap", "yield_gap")
+                                 "ped_gap", "yield_gap", "ped_road")
     agent.act(observe(privileged(route, car, 0, actors=[lead, walker], lights=lights,
                                  route_lights=[(line, 4)])))
     facts = dict(zip(agent.affordances, agent.last_plan.affordances.tolist(), strict=True))
@@ -184,13 +184,31 @@ def test_plan_reports_the_scene_facts_it_read():
     assert facts["lead_speed"] == pytest.approx(2.0, abs=1e-6)
     assert facts["ped_gap"] == pytest.approx(30.0 - 0.5 / 2 - EGO_LEN / 2, abs=0.05)
     assert facts["yield_gap"] == facts["ped_gap"]  # a walker in the path is one to stop for
+    assert facts["ped_road"] == facts["ped_gap"]  # and on the road
     # a green light is still the next light, but not one to stop for; no lead: the horizon
     lights[4].state = "green"
     agent.act(observe(privileged(route, car, 1, lights=lights, route_lights=[(line, 4)])))
     facts = dict(zip(agent.affordances, agent.last_plan.affordances.tolist(), strict=True))
     assert facts["light_stop"] == 0.0 and facts["light_distance"] < line
     assert (facts["lead_gap"], facts["lead_speed"]) == (agent.cfg.horizon, 0.0)
-    assert facts["ped_gap"] == facts["yield_gap"] == agent.cfg.horizon
+    assert facts["ped_gap"] == facts["yield_gap"] == facts["ped_road"] == agent.cfg.horizon
+
+
+@pytest.mark.parametrize(("y", "on_road"), [
+    (2.5, True),    # standing in the oncoming lane, outside the path (1.55 m)
+    (-3.2, True),   # on the kerb side of the lane, its edge within the 3 m band
+    (-5.25, False),  # on the sidewalk, 5.25 m from the lane's centre
+])
+def test_ped_road_sees_a_walker_on_the_road_before_it_is_in_the_path(y, on_road):
+    route = straight_route(400.0)
+    walker = ActorState(5, "pedestrian", np.array([20.0, y]), 0.0, np.zeros(2), 0.5, 0.5)
+    agent = expert()
+    agent.reset(route)
+    agent.act(observe(privileged(route, Car(0.0, 0.0, 0.0, 5.0), 0, actors=[walker])))
+    facts = dict(zip(agent.affordances, agent.last_plan.affordances.tolist(), strict=True))
+    assert facts["ped_gap"] == agent.cfg.horizon  # not in the path
+    want = 20.0 - 0.5 / 2 - EGO_LEN / 2 if on_road else agent.cfg.horizon
+    assert facts["ped_road"] == pytest.approx(want, abs=0.05)
 
 
 def test_lead_stands_plans_from_the_gap_alone():

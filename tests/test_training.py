@@ -585,6 +585,16 @@ def test_heads_trained_alone_on_one_trunk_join_into_a_checkpoint_with_both_guard
         overridden = TgcpAgent(TgcpConfig(checkpoint=str(path), go_stop_p=0.6))
         overridden._load()
         assert overridden.go_stop_p == 0.6
+    # a later join that keeps the light head keeps its go level
+    rejoined = tmp_path / "rejoined"
+    subprocess.run([sys.executable, script / "join_fact_heads.py", rejoined,
+                    f"{joined}:light_distance,light_stop", f"{runs[1]}:lead_gap"], check=True)
+    blob = checkpoint.load(rejoined / training.MODEL, "agent", "tgcp")
+    assert blob["meta"]["go_stop_p"] == 0.71 == blob["recipe"]["calibration"]["go_stop_p"]
+    gap_only = tmp_path / "gap_only"
+    subprocess.run([sys.executable, script / "join_fact_heads.py", gap_only,
+                    f"{joined}:lead_gap"], check=True)
+    assert "go_stop_p" not in checkpoint.load(gap_only / training.MODEL, "agent", "tgcp")["meta"]
     for head in installed["heads"]:
         assert head["recipe"]["collect"]["train"]["content_hash"] == \
             Dataset(data.train).content_hash
@@ -732,6 +742,20 @@ def test_guard_yields_to_an_actor_in_reach(gap, speed, rule) -> None:
     """yield_gap within the light guard's 3 m + v^2 / (2 * 3 m/s^2), whatever the lead car
     does."""
     assert _agent().guard_brakes({"lead_gap": 50.0, "yield_gap": gap}, speed) == rule
+
+
+@pytest.mark.parametrize(("gap", "speed", "rule"), [
+    (3.1, 1.0, "road"),   # 3 + 1 / 6 m at 1 m/s
+    (3.3, 1.0, None),
+    (8.9, 6.0, "road"),   # 3 + 36 / 6 = 9 m at 6 m/s, where ped_gap's 5 m is too late
+    (9.1, 6.0, None),
+    (0.5, 0.0, None),     # standing: a walker beside the path waits for the car
+    (0.5, 0.9, None),     # and the car creeps past it
+])
+def test_guard_brakes_for_a_walker_on_the_road_in_a_planned_stops_reach(gap, speed,
+                                                                        rule) -> None:
+    """ped_road within 3 m + v^2 / (2 * 3 m/s^2), from 1 m/s up."""
+    assert _agent().guard_brakes({"lead_gap": 50.0, "ped_road": gap}, speed) == rule
 
 
 AT_GREEN = {"light_stop": 0.2, "light_distance": 1.5, "lead_gap": 8.0}

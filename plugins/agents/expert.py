@@ -55,9 +55,13 @@ _EPS = 1e-6
 #   to the nearest pedestrian in the path now (the horizon if none); yield_gap [m]: front
 #   bumper, along the route, to the nearest actor the expert stops for that is not a car it
 #   follows: a pedestrian in the path now, or an actor it yields to before it crosses the
-#   path (the horizon if none), so the fact goes on while a walker it waited for crosses
+#   path (the horizon if none), so the fact goes on while a walker it waited for crosses;
+#   ped_road [m]: front bumper, along the route, to the nearest pedestrian ahead on the
+#   road now, within ``road_band`` of the route either side (the horizon if none): a walker
+#   stepping off the kerb shows here about a second before it is in the path, and where it
+#   stands, not how it moves, which one frame shows
 AFFORDANCES = ("light_distance", "light_stop", "lead_gap", "lead_speed", "ped_gap",
-               "yield_gap")
+               "yield_gap", "ped_road")
 
 
 @dataclass
@@ -94,6 +98,7 @@ class ExpertConfig(PluginConfig):
     lead_stands: bool = False
     pedestrian_margin: float = 3.0  # [m] front bumper to a pedestrian's path when stopped
     lateral_margin: float = 0.4  # [m] clearance added to the half widths for "in path"
+    road_band: float = 3.0  # [m] route to a pedestrian's edge for ped_road (the kerb: 3.75)
     prediction_time: float = 6.0  # [s] how far ahead pedestrians' motion is extrapolated
     vehicle_prediction_time: float = 2.0  # [s] the same for vehicles (lanes curve)
     prediction_steps: int = 13  # [-] samples of [0, prediction_time], including t = 0
@@ -322,7 +327,7 @@ class ExpertAgent(Agent):
         v2cap, why = r.caps(cruise2)
         v2cap, why = v2cap[i0:i1], why[i0:i1]  # views: `_profile` copies before writing
         cons: list[tuple[float, float, str]] = []  # (s_c [m], v_c [m/s], reason)
-        self._scene = [cfg.horizon, 0.0, cfg.horizon, 0.0, cfg.horizon, cfg.horizon]  # AFFORDANCES
+        self._scene = [cfg.horizon, 0.0, cfg.horizon, 0.0, *[cfg.horizon] * 3]  # AFFORDANCES
         self._light_constraints(p, s_ego, speed, half_len, cons)
         if p.actors:
             crossings: list[_Crossing] = []
@@ -464,6 +469,11 @@ class ExpertAgent(Agent):
         inside &= (s_proj > s_ego) & (self._t <= horizon[:, None])
         now = inside[:, 0]
         rear = s_proj - lengthwise - half_len  # [m, T] where the ego's centre may go at most
+        walker = np.array([k == "pedestrian" for k in kind])
+        on_road = (walker & (np.abs(lat[:, 0]) < cfg.road_band + across[:, 0])
+                   & (np.abs(along[:, 0]) < 2.0) & (s_proj[:, 0] > s_ego))
+        if on_road.any():
+            self._scene[6] = min(self._scene[6], float(rear[on_road, 0].min()) - s_ego)
         for i in np.flatnonzero(now).tolist():
             if kind[i] == "pedestrian":
                 cons.append((float(rear[i, 0]) - cfg.pedestrian_margin, 0.0, "pedestrian"))

@@ -19,8 +19,9 @@ other's throttle into a car that stands still. A checkpoint whose scene-fact hea
 also guards the fused command: it brakes fully where a head says the expert stops for the
 next light and its stop line is in braking reach, and, with a head of its own for
 ``lead_gap`` (or ``ped_gap``), where the car (pedestrian) ahead is within braking reach,
-and for ``yield_gap``, where an actor the expert would stop for (a walker in or crossing
-the path) is (``guard_*``). With the light and gap guards both on, a green start drives off
+for ``yield_gap``, where an actor the expert would stop for (a walker in or crossing
+the path) is, and for ``ped_road``, where a walker on the road ahead is within a planned
+stop's reach (``guard_*``). With the light and gap guards both on, a green start drives off
 a stop line that the light head calls a go, once the car has stood there ``go_after`` slots
 with no car close ahead: there the network's own brake can hold it through the whole green
 (``green_start``, ``go_*``). The agent is not
@@ -118,6 +119,14 @@ class TgcpConfig(PluginConfig):
     # as at a stop line (the expert stops 3 m short at 2.5 m/s^2); null: on when a separate
     # head predicts yield_gap
     guard_yield: bool | None = None
+    # road walker guard: brake once the head's ped_road (a pedestrian ahead on the road,
+    # about a lane either side of the route) is within the light guard's reach: a crossing
+    # walker shows there about a second before it is in the path, where the pedestrian
+    # guard is too late to stop at speed; null: on when a separate head predicts ped_road.
+    # Only from guard_road_speed [m/s] up: a walker waits for a car in its way, so a guard
+    # that held a standing car for a walker beside its path would hold both for good
+    guard_ped_road: bool | None = None
+    guard_road_speed: float = 1.0
     # green start: the car has stood go_after slots at a stop line (the light head's
     # light_distance within guard_margin) that the head calls a go (light_stop at most
     # guard_stop_p), the gap head seeing no car within go_gap [m]. There the network's own
@@ -156,7 +165,7 @@ class TgcpConfig(PluginConfig):
     # min(value, scale) / scale, so each squared error is of order one (light_stop is 0 or 1)
     affordance_scales: dict[str, float] = field(default_factory=lambda: {
         "light_distance": 50.0, "light_stop": 1.0, "lead_gap": 50.0, "lead_speed": 10.0,
-        "ped_gap": 50.0, "yield_gap": 50.0})
+        "ped_gap": 50.0, "yield_gap": 50.0, "ped_road": 50.0})
 
 
 @dataclass(frozen=True)
@@ -352,8 +361,9 @@ class TgcpAgent(Agent):
         within ``guard_margin`` + v^2 / (2 ``guard_decel``);
         ``gap``: the predicted ``lead_gap`` [m] is within ``guard_gap_margin`` +
         v^2 / (2 ``guard_gap_decel``); ``ped``: the predicted ``ped_gap`` is, the same reach;
-        ``yield``: the predicted ``yield_gap`` is within the light's reach. Each rule acts
-        only when ``facts`` holds what it reads.
+        ``yield``: the predicted ``yield_gap`` is within the light's reach; ``road``: the
+        predicted ``ped_road`` is, at ``guard_road_speed`` or faster. Each rule acts only
+        when ``facts`` holds what it reads.
         """
         cfg, v2 = self.cfg, speed * speed
         planned = cfg.guard_margin + v2 / (2.0 * cfg.guard_decel)
@@ -368,6 +378,9 @@ class TgcpAgent(Agent):
             return "ped"
         if "yield_gap" in facts and facts["yield_gap"] < planned:
             return "yield"
+        if ("ped_road" in facts and speed >= cfg.guard_road_speed
+                and facts["ped_road"] < planned):
+            return "road"
         return None
 
     def starts_at_green(self, facts: dict[str, float], speed: float) -> bool:
@@ -417,7 +430,8 @@ class TgcpAgent(Agent):
         rules = {"guard_light": (self.cfg.guard_light, ("light_stop", "light_distance"), True),
                  "guard_gap": (self.cfg.guard_gap, ("lead_gap",), separate),
                  "guard_ped": (self.cfg.guard_ped, ("ped_gap",), separate),
-                 "guard_yield": (self.cfg.guard_yield, ("yield_gap",), separate)}
+                 "guard_yield": (self.cfg.guard_yield, ("yield_gap",), separate),
+                 "guard_ped_road": (self.cfg.guard_ped_road, ("ped_road",), separate)}
         read: list[str] = []
         for option, (setting, want, auto) in rules.items():
             if setting is False or (setting is None and not (auto and set(want) <= set(named))):
@@ -474,7 +488,8 @@ def join_head_checkpoints(parts: list[tuple[str, tuple[str, ...]]], out: str | P
     (``agent.train_head_only``, or an earlier join of such), each head kept for the facts
     named (:func:`~tocd_bench_plugins.agents._tgcp_model.join_fact_heads`).
     ``out`` is a run folder: ``model.pt`` and ``recipe.json``, whose ``heads`` hold each
-    part's facts, checkpoint and training recipe; ``command`` is the line that made it."""
+    part's facts, checkpoint and training recipe; ``command`` is the line that made it. The
+    part whose head predicts ``light_stop`` gives its calibrated ``go_stop_p``, if any."""
     from tocd_bench_plugins.agents._tgcp_model import TgcpNet, join_fact_heads
 
     from tocd_bench import checkpoint
@@ -498,8 +513,16 @@ def join_head_checkpoints(parts: list[tuple[str, tuple[str, ...]]], out: str | P
     recipe = {"command": command, "git_commit": git_commit(), "versions": collect_versions(),
               "heads": [{"facts": list(facts), "checkpoint": str(path), "recipe": blob["recipe"]}
                         for (path, facts), blob in zip(parts, blobs, strict=True)]}
+    meta = _meta(cfg)
+    # the go at the line is a level of the light head's output: a join that keeps the
+    # head keeps its calibration (scripts/calibrate_go.py)
+    light = next((blob for blob, (_, facts) in zip(blobs, parts, strict=True)
+                  if "light_stop" in facts), None)
+    if light is not None and "go_stop_p" in light["meta"]:
+        meta["go_stop_p"] = light["meta"]["go_stop_p"]
+        recipe["calibration"] = light["recipe"].get("calibration")
     out = Path(out)
-    checkpoint.save(out / "model.pt", "agent", "tgcp", _meta(cfg), joined.state_dict(), recipe)
+    checkpoint.save(out / "model.pt", "agent", "tgcp", meta, joined.state_dict(), recipe)
     atomic_write(out / "recipe.json", (json.dumps(recipe, indent=1, default=str) + "\n").encode())
     return out / "model.pt"
 
