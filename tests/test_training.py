@@ -758,6 +758,22 @@ def test_guard_brakes_for_a_walker_on_the_road_in_a_planned_stops_reach(gap, spe
     assert _agent().guard_brakes({"lead_gap": 50.0, "ped_road": gap}, speed) == rule
 
 
+def test_road_walker_guard_is_on_with_a_separate_ped_road_head() -> None:
+    facts = ("light_distance", "light_stop", "lead_gap", "ped_road")
+
+    def read(separate: bool, **kw) -> dict[str, tuple[int, float]]:
+        agent = _agent(**kw)
+        agent._meta["affordance_scales"] = {"light_distance": 30.0, "light_stop": 1.0,
+                                            "lead_gap": 10.0, "ped_road": 20.0}
+        return agent._guard_facts(facts, separate)
+
+    assert read(True)["ped_road"] == (3, 20.0)
+    assert "ped_road" not in read(False)  # one shared head
+    assert "ped_road" not in read(True, guard_ped_road=False)
+    with pytest.raises(ValueError, match=r"no scene-fact head predicting \['ped_road'\]"):
+        _agent(guard_ped_road=True)._guard_facts(facts[:3], separate=True)
+
+
 AT_GREEN = {"light_stop": 0.2, "light_distance": 1.5, "lead_gap": 8.0}
 
 

@@ -464,12 +464,11 @@ class ExpertAgent(Agent):
         lengthwise = 0.5 * (ln * cs + wd * sn)
         # |along| bound: a sample beyond the window's ends projects onto an end point
         inside = (np.abs(lat) < half_wid + across + cfg.lateral_margin) & (np.abs(along) < 2.0)
-        horizon = np.array([cfg.prediction_time if k == "pedestrian"
-                            else cfg.vehicle_prediction_time for k in kind])  # [m] [s]
+        walker = np.array([k == "pedestrian" for k in kind])  # [m]
+        horizon = np.where(walker, cfg.prediction_time, cfg.vehicle_prediction_time)  # [m] [s]
         inside &= (s_proj > s_ego) & (self._t <= horizon[:, None])
         now = inside[:, 0]
         rear = s_proj - lengthwise - half_len  # [m, T] where the ego's centre may go at most
-        walker = np.array([k == "pedestrian" for k in kind])
         on_road = (walker & (np.abs(lat[:, 0]) < cfg.road_band + across[:, 0])
                    & (np.abs(along[:, 0]) < 2.0) & (s_proj[:, 0] > s_ego))
         if on_road.any():
