@@ -118,6 +118,33 @@ def test_a_set_without_scene_facts_mixes_with_one_that_has_them(tiny, tmp_path) 
     assert open_datasets([tiny, tiny]).affordances == ds.affordances
 
 
+def test_sets_with_different_scene_facts_mix_with_the_ones_they_share(tiny, tmp_path) -> None:
+    from tocd_bench.dataset import DatasetWriter, open_datasets
+
+    ds = Dataset(tiny)
+    first, third = ds.affordances[0], ds.affordances[2]
+    # an older set that records two of the facts, in another order
+    old = DatasetWriter(tmp_path / "old", ds.image_shape, 40, 25, affordances=[third, first])
+    sample = next(ds.samples())
+    arrays = {k: np.asarray(sample[k])[None] for k in ds.fields if k != "affordances"}
+    stored = np.array([[7.0, 3.0]], dtype=np.float32)  # third = 7, first = 3
+    old.add_episode({"town": "t", "route": 0, "weather": "w", "episode": 0},
+                    {**arrays, "affordances": stored}, [sample["image"]])
+    old.finish({}, {})
+    both = open_datasets([tiny, tmp_path / "old"])
+    assert both.affordances == [first, third]
+    assert both.fields["affordances"].shape == (2,)
+    own = [ds.load_shard(i)["affordances"][:, [0, 2]] for i in range(len(ds.paths))]
+    read = [both.load_shard(i)["affordances"] for i in range(len(both.paths))]
+    np.testing.assert_array_equal(np.concatenate(read[:-1]), np.concatenate(own))
+    np.testing.assert_array_equal(read[-1], [[3.0, 7.0]])
+    np.testing.assert_array_equal(both.read_fields(len(both.paths) - 1, ["affordances"])
+                                  ["affordances"], [[3.0, 7.0]])
+    facts = both.read_facts(["speed"], [third])
+    assert facts[third][-1] == 7.0 and len(facts[third]) == len(ds) + 1
+    assert next(both.batches(4))["affordances"].shape == (4, 2)
+
+
 def test_future_actions_are_the_labels_shifted_with_an_end_mask(tiny) -> None:
     shard = Dataset(tiny).load_shard(0)
     a, fut, mask = shard["action"], shard["future_actions"], shard["future_mask"]

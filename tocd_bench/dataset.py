@@ -103,9 +103,14 @@ def slot_fields(plan_slots: int, future_slots: int,
         "future_mask": FieldSpec("bool", (future_slots,), "future_actions[k] exists"),
     }
     if affordances:
-        fields["affordances"] = FieldSpec(f4, (len(affordances),), "the labeller's scene "
-                                          "facts: " + ", ".join(affordances))
+        fields["affordances"] = fact_field(affordances)
     return fields
+
+
+def fact_field(affordances: Sequence[str]) -> FieldSpec:
+    """The ``[len(affordances)]`` float32 column of the labeller's scene facts."""
+    return FieldSpec("float32", (len(affordances),),
+                     "the labeller's scene facts: " + ", ".join(affordances))
 
 
 def future_actions(actions: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:
@@ -381,6 +386,9 @@ class Dataset:
         self.shards = shards
         self.paths = [self.folder / s["file"] for s in shards]
         self.encodings = [self.image_encoding] * len(shards)  # per shard: a union mixes them
+        # per shard, the stored fact columns that make up ``affordances`` (None: all of them,
+        # in order); a union of sets with different facts keeps the ones they share
+        self.fact_columns: list[list[int] | None] = [None] * len(shards)
         if verify:
             self.verify()
 
@@ -423,6 +431,7 @@ class Dataset:
                 arrays = {k: z[k] for k in z.files}
         except (ValueError, OSError, zipfile.BadZipFile) as exc:
             raise DatasetError(f"shard {f}: unreadable ({exc})") from exc
+        self._select_facts(i, arrays)
         n = s["slots"]
         for name, spec in self.fields.items():
             a = arrays.get(name)
@@ -457,9 +466,18 @@ class Dataset:
         f = self.paths[i]
         try:
             with np.load(f, allow_pickle=False) as z:
-                return {k: z[k] for k in names}
+                return self._select_facts(i, {k: z[k] for k in names})
         except (ValueError, OSError, KeyError, zipfile.BadZipFile) as exc:
             raise DatasetError(f"shard {f}: unreadable ({exc})") from exc
+
+    def _select_facts(self, i: int, arrays: dict[str, Any]) -> dict[str, Any]:
+        """``arrays`` of shard ``i`` with its ``affordances`` columns cut to this set's facts
+        (in place; a shard too narrow for them is left for the field check to report)."""
+        columns, facts = self.fact_columns[i], arrays.get("affordances")
+        if columns is not None and facts is not None and facts.ndim == 2 \
+                and facts.shape[1] > max(columns, default=-1):
+            arrays["affordances"] = facts[:, columns]
+        return arrays
 
     def read_facts(self, names: Sequence[str], facts: Sequence[str],
                    every: int = 1) -> dict[str, np.ndarray]:
@@ -582,10 +600,11 @@ def open_datasets(folders: str | os.PathLike[str] | Sequence[str | os.PathLike[s
 
     The parts must share the frame size and the per-slot fields (the same ``collect``
     settings for plan and future lengths); e.g. the expert's set and an on-policy
-    (``collect.dagger``) set. The labeller's scene facts (``affordances``) are kept only
-    if every part has the same ones: a set collected before they were recorded still mixes
-    with a newer one, without them. The union's ``content_hash`` hashes the parts' hashes
-    in order, so another mix or order is another training set.
+    (``collect.dagger``) set. The labeller's scene facts (``affordances``) are those every
+    part has, in the first part's order: a set collected before a fact was recorded still
+    mixes with a newer one, without that fact (without any, if one part has none). The
+    union's ``content_hash`` hashes the parts' hashes in order, so another mix or order is
+    another training set.
 
     Raises
     ------
@@ -610,12 +629,17 @@ def open_datasets(folders: str | os.PathLike[str] | Sequence[str | os.PathLike[s
                                f"{d.image_shape} vs {first.image_shape}, fields must be equal "
                                "(collect both with the same world and collect.future_slots)")
     union = copy.copy(first)
-    if any(d.affordances != first.affordances for d in parts):
-        union.fields, union.affordances = required(first.fields), []
+    shared = [f for f in first.affordances if all(f in d.affordances for d in parts)]
+    union.affordances, union.fields = shared, required(first.fields)
+    if shared:
+        union.fields["affordances"] = fact_field(shared)
     union.folder = Path(" + ".join(str(d.folder) for d in parts))
     union.shards = [s for d in parts for s in d.shards]
     union.paths = [p for d in parts for p in d.paths]
     union.encodings = [e for d in parts for e in d.encodings]
+    union.fact_columns = [None if not shared or d.affordances == shared
+                          else [d.affordances.index(f) for f in shared]
+                          for d in parts for _ in d.shards]
     union.manifest = {**first.manifest, "counts": _sum_counts([d.manifest["counts"]
                                                                 for d in parts]),
                       "content_hash": _sha256("+".join(d.content_hash for d in parts).encode()),
