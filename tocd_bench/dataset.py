@@ -475,7 +475,7 @@ class Dataset:
         (in place; a shard too narrow for them is left for the field check to report)."""
         columns, facts = self.fact_columns[i], arrays.get("affordances")
         if columns is not None and facts is not None and facts.ndim == 2 \
-                and facts.shape[1] > max(columns, default=-1):
+                and facts.shape[1] > max(columns):
             arrays["affordances"] = facts[:, columns]
         return arrays
 

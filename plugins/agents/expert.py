@@ -463,14 +463,14 @@ class ExpertAgent(Agent):
         across = 0.5 * (ln * sn + wd * cs)
         lengthwise = 0.5 * (ln * cs + wd * sn)
         # |along| bound: a sample beyond the window's ends projects onto an end point
-        inside = (np.abs(lat) < half_wid + across + cfg.lateral_margin) & (np.abs(along) < 2.0)
+        ahead = (np.abs(along) < 2.0) & (s_proj > s_ego)  # [m, T]
         walker = np.array([k == "pedestrian" for k in kind])  # [m]
         horizon = np.where(walker, cfg.prediction_time, cfg.vehicle_prediction_time)  # [m] [s]
-        inside &= (s_proj > s_ego) & (self._t <= horizon[:, None])
+        inside = (ahead & (np.abs(lat) < half_wid + across + cfg.lateral_margin)
+                  & (self._t <= horizon[:, None]))
         now = inside[:, 0]
         rear = s_proj - lengthwise - half_len  # [m, T] where the ego's centre may go at most
-        on_road = (walker & (np.abs(lat[:, 0]) < cfg.road_band + across[:, 0])
-                   & (np.abs(along[:, 0]) < 2.0) & (s_proj[:, 0] > s_ego))
+        on_road = walker & ahead[:, 0] & (np.abs(lat[:, 0]) < cfg.road_band + across[:, 0])
         if on_road.any():
             self._scene[6] = min(self._scene[6], float(rear[on_road, 0].min()) - s_ego)
         for i in np.flatnonzero(now).tolist():
