@@ -191,6 +191,37 @@ def test_same_config_and_seed_same_hash(tiny, tmp_path) -> None:
     assert Dataset(tmp_path / "again").content_hash == Dataset(tiny).content_hash
 
 
+def test_a_slot_stride_keeps_every_kth_slot_with_labels_from_the_whole_episode(
+        tiny, tmp_path) -> None:
+    from tocd_bench.dataset import open_datasets, reencode
+
+    _collect([*TINY, "collect.slot_stride=3", f"collect.out={tmp_path / 'thin'}",
+              f"hydra.run.dir={tmp_path / 'job'}"])
+    full, thin = Dataset(tiny), Dataset(tmp_path / "thin")
+    assert thin.manifest["slot_stride"] == 3 and full.manifest["slot_stride"] == 1
+    assert len(thin) == 2 * 20 and [s["slots"] for s in thin.shards] == [20, 20]
+    every_third = [s for s in full.samples() if s["slot"] % 3 == 0]
+    got = list(thin.samples(history=[3, 6]))
+    assert len(got) == len(every_third)
+    for a, b in zip(every_third, got, strict=True):
+        # the future actions are the next slots', not the next rows'
+        assert all(np.array_equal(np.asarray(a[k]), np.asarray(b[k])) for k in a), a["slot"]
+    past = {(s["episode"], s["slot"]): s["image"] for s in full.samples()}
+    for s in got:
+        for j, k in enumerate((3, 6)):
+            assert np.array_equal(s["image_history"][j],
+                                  past[(s["episode"], max(s["slot"] - k, 0))])
+    with pytest.raises(DatasetError, match="keeps one slot in 3.*multiple of its "
+                                           "collect.slot_stride"):
+        next(open_datasets([tiny, tmp_path / "thin"]).samples(history=[10]))
+    reencode(thin, tmp_path / "raw", "raw")
+    back = reencode(tmp_path / "raw", tmp_path / "png", "png")
+    assert back["content_hash"] == thin.content_hash and back["slot_stride"] == 3
+    with pytest.raises(Exception, match="collect.slot_stride must be >= 1"):
+        _collect([*TINY, "collect.slot_stride=0", f"collect.out={tmp_path / 'c'}",
+                  f"hydra.run.dir={tmp_path / 'job2'}"])
+
+
 def test_corrupt_or_missing_shard_gives_one_line(tiny, tmp_path) -> None:
     bad = tmp_path / "bad"
     shutil.copytree(tiny, bad)

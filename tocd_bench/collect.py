@@ -68,6 +68,8 @@ def check_config(cc: CollectConfig) -> None:
     if cc.image_encoding not in IMAGE_ENCODINGS:
         raise ValueError(f"collect.image_encoding must be one of {', '.join(IMAGE_ENCODINGS)}, "
                          f"got {cc.image_encoding!r}")
+    if cc.slot_stride < 1:
+        raise ValueError(f"collect.slot_stride must be >= 1, got {cc.slot_stride}")
     if cc.future_slots < 1:
         raise ValueError(f"collect.future_slots must be >= 1, got {cc.future_slots}")
     if len(cc.routes) != 2 or not 0 <= cc.routes[0] < cc.routes[1]:
@@ -269,7 +271,8 @@ def record_episodes(
             if writer is None:
                 writer = DatasetWriter(folder, data.images[0].shape,
                                        data.arrays["waypoints"].shape[1], cc.future_slots,
-                                       labeller_affordances(agent), cc.image_encoding)
+                                       labeller_affordances(agent), cc.image_encoding,
+                                       cc.slot_stride)
             settle()
             ids = {k: ep[k] for k in ("town", "route", "weather", "episode", "seed")}
             pending = (pool.submit(writer.add_episode, ids, data.arrays, data.images), data.row)
@@ -343,7 +346,7 @@ def _collect(cfg: DictConfig, job: Job) -> None:
                             "counts": {k: counts[k] for k in ("episodes", "slots",
                                                               "perturbed_slots", "bytes")},
                             "frames_per_s": recipe["frames_per_s"]}
-    _closing_note(job.progress, folder, manifest, wall)
+    _closing_note(job.progress, folder, manifest, wall, slots)
 
 
 def _driver(cfg: DictConfig, job: Job) -> Agent | None:
@@ -367,13 +370,16 @@ def _driver(cfg: DictConfig, job: Job) -> Agent | None:
     return driver
 
 
-def _closing_note(show: bool, folder: Path, manifest: dict[str, Any], wall: float) -> None:
+def _closing_note(show: bool, folder: Path, manifest: dict[str, Any], wall: float,
+                  driven: int) -> None:
     from rich.console import Console
 
     c = manifest["counts"]
     per_frame = c["bytes"] / max(c["slots"], 1)
+    kept = f" (one slot in {manifest['slot_stride']} kept)" if manifest["slot_stride"] > 1 else ""
     Console(stderr=True, quiet=not show).print(
-        f"dataset {folder}: {c['episodes']} episodes, {c['slots']} frames "
-        f"({c['perturbed_slots']} perturbed) in {wall:.1f} s = {c['slots'] / max(wall, 1e-9):.0f} "
-        f"frames/s; {c['bytes'] / 1e6:.1f} MB ({per_frame / 1e3:.1f} KB/frame); "
+        f"dataset {folder}: {c['episodes']} episodes, {c['slots']} frames{kept} "
+        f"({c['perturbed_slots']} perturbed); {driven} slots driven in {wall:.1f} s = "
+        f"{driven / max(wall, 1e-9):.0f} frames/s; {c['bytes'] / 1e6:.1f} MB "
+        f"({per_frame / 1e3:.1f} KB/frame); "
         f"content hash {manifest['content_hash'][:16]}", highlight=False)

@@ -25,6 +25,12 @@ without one is an unfinished collection. Members, ``n`` the episode's slots:
   action and plan, the executed command, the perturbation flag, the future actions, and
   the labeller's scene facts when it has any: ``affordances``, named in the manifest).
 
+A set written with ``slot_stride`` k (the manifest's, 1 for older sets) keeps every k-th
+slot of each episode (slots 0, k, 2k, ...), its labels derived from the whole episode
+first: neighbouring slots 50 ms apart show nearly the same frame, so a set of k times as
+many episodes, each thinned so, holds k times as many scenes in the same disk and in the
+same training steps. Row ``r`` of a shard is then slot ``r k`` of its episode.
+
 The content hash is the SHA-256 of the shards' ``name sha256`` lines in order: it
 changes with any recorded byte and with nothing else (not the output path, the
 recipe or the wall time). :class:`Dataset` checks the manifest, that every shard is
@@ -201,14 +207,18 @@ class DatasetWriter:
         See :func:`slot_fields`.
     image_encoding : str
         How the shards store the frames, one of :data:`IMAGE_ENCODINGS` (module docstring).
+    slot_stride : int
+        Keep every ``slot_stride``-th slot of each episode (module docstring).
     """
 
     def __init__(self, folder: str | os.PathLike[str], image_shape: tuple[int, int, int],
                  plan_slots: int, future_slots: int, affordances: Sequence[str] = (),
-                 image_encoding: str = "png") -> None:
+                 image_encoding: str = "png", slot_stride: int = 1) -> None:
         if image_encoding not in IMAGE_ENCODINGS:
             raise ValueError(f"image encoding {image_encoding!r} is not one of "
                              f"{', '.join(IMAGE_ENCODINGS)}")
+        if slot_stride < 1:
+            raise ValueError(f"slot stride must be >= 1, got {slot_stride}")
         self.folder = Path(folder)
         if (self.folder / MANIFEST).exists():
             raise DatasetError(f"{self.folder / MANIFEST} exists: {self.folder} already holds "
@@ -219,12 +229,14 @@ class DatasetWriter:
         self.affordances = list(affordances)
         self.future_slots = future_slots
         self.image_encoding = image_encoding
+        self.slot_stride = int(slot_stride)
         self.shards: list[dict[str, Any]] = []
         self.bytes_images = 0
 
     def add_episode(self, ids: dict[str, Any], arrays: dict[str, np.ndarray],
                     images: Sequence[np.ndarray]) -> dict[str, Any]:
-        """Write one episode as a shard; returns its manifest entry.
+        """Write one episode as a shard (every ``slot_stride``-th slot of it); returns its
+        manifest entry.
 
         Parameters
         ----------
@@ -233,27 +245,51 @@ class DatasetWriter:
             extra JSON values (e.g. ``seed``), kept in the manifest entry.
         arrays : dict[str, numpy.ndarray]
             Every field of :func:`slot_fields` but ``future_actions`` and ``future_mask``
-            (derived here from ``action``), each ``[n, *shape]``.
+            (derived here from ``action``, over the whole episode), each ``[n, *shape]``.
         images : sequence of [H, W, 3] uint8
             The n frames.
+        """
+        n = len(images)
+        if n == 0:
+            raise ValueError("an episode needs at least one slot")
+        future, mask = future_actions(np.asarray(arrays["action"], np.float32), self.future_slots)
+        given = {**arrays, "future_actions": future, "future_mask": mask}
+        bad = next((k for k, a in given.items() if len(a) != n), None)
+        if bad is not None:
+            raise ValueError(f"{bad}: {len(given[bad])} slots, the episode has {n} frames")
+        k = self.slot_stride
+        return self.add_rows(ids, {name: np.asarray(a)[::k] for name, a in given.items()},
+                             images[::k])
+
+    def add_rows(self, ids: dict[str, Any], rows: dict[str, np.ndarray],
+                 images: Sequence[np.ndarray]) -> dict[str, Any]:
+        """Write one shard of rows as they are stored (a copy of another set's shard);
+        returns its manifest entry.
+
+        Parameters
+        ----------
+        ids : dict
+            As :meth:`add_episode`'s.
+        rows : dict[str, numpy.ndarray]
+            Every field of :func:`slot_fields`, each ``[r, *shape]``.
+        images : sequence of [H, W, 3] uint8
+            The r frames.
         """
         missing = [k for k in _IDS if k not in ids]
         if missing:
             raise ValueError(f"episode ids lack {missing}")
-        n = len(images)
-        if n == 0:
+        r = len(images)
+        if r == 0:
             raise ValueError("an episode needs at least one slot")
         out: dict[str, np.ndarray] = {}
-        future, mask = future_actions(np.asarray(arrays["action"], np.float32), self.future_slots)
-        given = {**arrays, "future_actions": future, "future_mask": mask}
         for name, spec in self.fields.items():
-            if name not in given:
+            if name not in rows:
                 raise ValueError(f"episode arrays lack {name!r}")
-            a = np.asarray(given[name]).astype(spec.dtype, copy=False)
-            if a.shape != (n, *spec.shape):
-                raise ValueError(f"{name}: shape {a.shape}, expected {(n, *spec.shape)}")
+            a = np.asarray(rows[name]).astype(spec.dtype, copy=False)
+            if a.shape != (r, *spec.shape):
+                raise ValueError(f"{name}: shape {a.shape}, expected {(r, *spec.shape)}")
             out[name] = a
-        extra = set(arrays) - set(self.fields)
+        extra = set(rows) - set(self.fields)
         if extra:
             raise ValueError(f"unknown episode arrays {sorted(extra)}")
         for image in images:
@@ -265,7 +301,7 @@ class DatasetWriter:
         name = f"shard-{len(self.shards):05d}.npz"
         atomic_write(self.folder / name, data)
         self.bytes_images += int(sum(a.nbytes for k, a in frames.items() if k != "png_offsets"))
-        entry = {"file": name, "sha256": _sha256(data), "bytes": len(data), "slots": n,
+        entry = {"file": name, "sha256": _sha256(data), "bytes": len(data), "slots": r,
                  "perturbed_slots": int(out["perturbed"].sum()), **ids}
         self.shards.append(entry)
         return entry
@@ -304,6 +340,7 @@ class DatasetWriter:
             "fields": {k: {"dtype": v.dtype, "shape": list(v.shape), "doc": v.doc}
                        for k, v in self.fields.items()},
             "future_slots": self.future_slots,
+            "slot_stride": self.slot_stride,
             "affordances": self.affordances,
             "shards": self.shards,
             "config": config,
@@ -366,6 +403,9 @@ class Dataset:
                 _ = s["file"], s["sha256"], s["bytes"], s["slots"], *(s[k] for k in _IDS)
         except (KeyError, TypeError, ValueError) as exc:
             raise DatasetError(f"{path}: malformed manifest (missing or bad {exc})") from exc
+        stride = m.get("slot_stride", 1)
+        if not isinstance(stride, int) or isinstance(stride, bool) or stride < 1:
+            raise DatasetError(f"{path}: slot_stride {stride!r} is not a whole number >= 1")
         if self.image_encoding not in IMAGE_ENCODINGS:
             raise DatasetError(f"{path}: image encoding {self.image_encoding!r} is not one of "
                                f"{', '.join(IMAGE_ENCODINGS)} (written by a newer version?)")
@@ -386,6 +426,7 @@ class Dataset:
         self.shards = shards
         self.paths = [self.folder / s["file"] for s in shards]
         self.encodings = [self.image_encoding] * len(shards)  # per shard: a union mixes them
+        self.slot_strides = [stride] * len(shards)  # as encodings
         # per shard, the stored fact columns that make up ``affordances`` (None: all of them,
         # in order); a union of sets with different facts keeps the ones they share
         self.fact_columns: list[list[int] | None] = [None] * len(shards)
@@ -506,10 +547,11 @@ class Dataset:
         """Stream samples; with ``shuffle``, shards in random order and slots shuffled
         across ``mix`` shards at a time (only those shards' encoded frames in memory).
         The first ``skip`` samples of that order are passed over without decoding
-        (resuming mid-epoch). ``selection`` (one array of slot indices per shard) streams
-        only those slots. ``history`` (slot offsets k > 0) adds the frames of slots t - k,
-        from the episode's first frame where t < k, as a driver that has just started has
-        seen no earlier one.
+        (resuming mid-epoch). ``selection`` (one array of row indices per shard: slot
+        divided by the shard's slot stride) streams only those rows. ``history`` (slot
+        offsets k > 0) adds the frames of slots t - k, from the episode's first frame
+        where t < k, as a driver that has just started has seen no earlier one; each k must
+        be a multiple of every shard's slot stride, which stores no other slot.
 
         Output
         ------
@@ -520,6 +562,12 @@ class Dataset:
         """
         if any(int(k) < 1 for k in history):
             raise ValueError(f"history offsets must be >= 1 slot, got {list(history)}")
+        if history:
+            uneven = sorted({s for s in self.slot_strides if any(int(k) % s for k in history)})
+            if uneven:
+                raise DatasetError(f"dataset {self.folder} keeps one slot in {uneven[0]}, "
+                                   f"so it has no frame {list(history)} slots back: stack "
+                                   "frames a multiple of its collect.slot_stride apart")
         rng = np.random.default_rng(seed)
         order = rng.permutation(len(self.shards)) if shuffle else np.arange(len(self.shards))
         group = max(int(mix), 1) if shuffle else 1
@@ -537,14 +585,14 @@ class Dataset:
             index, skip = index[skip:], 0
             loaded = [self.load_shard(i) for i in members]
             for j, t in index:
-                sh = loaded[j]
+                sh, stride = loaded[j], self.slot_strides[members[j]]
                 sample = {"image": self.frame(sh, t)}
                 if history:
-                    past = [max(t - int(k), 0) for k in history]
+                    past = [max(t - int(k) // stride, 0) for k in history]
                     sample["image_history"] = np.stack([self.frame(sh, p) for p in past])
                 sample.update({k: sh[k][t] for k in self.fields})
                 sample.update({k: sh[k] for k in _IDS})
-                sample["slot"] = t
+                sample["slot"] = t * stride
                 yield sample
 
     def batches(self, batch_size: int, shuffle: bool = False, seed: int = 0, mix: int = 4,
@@ -577,15 +625,18 @@ def reencode(source: Dataset | str | os.PathLike[str], folder: str | os.PathLike
     ``on_shard()`` is called after each shard. Returns the new manifest."""
     # each shard's hash is checked as it is read
     src = source if isinstance(source, Dataset) else Dataset(source, verify=False)
+    if len(set(src.slot_strides)) > 1:
+        raise ValueError(f"{src.folder} mixes slot strides {sorted(set(src.slot_strides))}: "
+                         "re-encode its parts one by one")
     writer = DatasetWriter(folder, src.image_shape, src.fields["waypoints"].shape[0],
-                           int(src.manifest["future_slots"]), src.affordances, image_encoding)
-    derived = ("future_actions", "future_mask")
+                           int(src.manifest["future_slots"]), src.affordances, image_encoding,
+                           src.slot_strides[0])
     entry_keys = ("file", "sha256", "bytes", "slots", "perturbed_slots")
     for i in range(len(src.shards)) if shards is None else shards:
         shard, entry = src.load_shard(i), src.shards[i]
         ids = {k: v for k, v in entry.items() if k not in entry_keys}
-        arrays = {k: shard[k] for k in src.fields if k not in derived}
-        writer.add_episode(ids, arrays, [src.frame(shard, t) for t in range(entry["slots"])])
+        writer.add_rows(ids, {k: shard[k] for k in src.fields},
+                        [src.frame(shard, t) for t in range(entry["slots"])])
         if on_shard is not None:
             on_shard()
     recipe = {**src.manifest["recipe"], "reencoded_from": src.content_hash}
@@ -637,6 +688,7 @@ def open_datasets(folders: str | os.PathLike[str] | Sequence[str | os.PathLike[s
     union.shards = [s for d in parts for s in d.shards]
     union.paths = [p for d in parts for p in d.paths]
     union.encodings = [e for d in parts for e in d.encodings]
+    union.slot_strides = [k for d in parts for k in d.slot_strides]
     union.fact_columns = [None if not shared or d.affordances == shared
                           else [d.affordances.index(f) for f in shared]
                           for d in parts for _ in d.shards]

@@ -145,6 +145,8 @@ class CollectConfig:
     out: str | None = None  # dataset folder; null: the job's Hydra run dir
     image_encoding: str = "png"  # frames on disk: png (lossless, ~45 KB a frame) or raw
     # (74 KB, nothing to decode when training: tocd_bench.dataset)
+    slot_stride: int = 1  # keep every k-th slot of each episode, labels from all of them:
+    # k times the episodes in the same rows (tocd_bench.dataset)
     perturb: PerturbConfig = field(default_factory=PerturbConfig)
     dagger: DaggerConfig = field(default_factory=DaggerConfig)
 
