@@ -211,9 +211,13 @@ def test_a_slot_stride_keeps_every_kth_slot_with_labels_from_the_whole_episode(
         for j, k in enumerate((3, 6)):
             assert np.array_equal(s["image_history"][j],
                                   past[(s["episode"], max(s["slot"] - k, 0))])
+    mixed = open_datasets([tiny, tmp_path / "thin"])
+    assert "slot_stride" not in mixed.manifest and len(list(mixed.samples())) == 120 + 40
     with pytest.raises(DatasetError, match="keeps one slot in 3.*multiple of its "
                                            "collect.slot_stride"):
-        next(open_datasets([tiny, tmp_path / "thin"]).samples(history=[10]))
+        next(mixed.samples(history=[10]))
+    with pytest.raises(ValueError, match="mixes slot strides"):
+        reencode(mixed, tmp_path / "mixed", "raw")
     reencode(thin, tmp_path / "raw", "raw")
     back = reencode(tmp_path / "raw", tmp_path / "png", "png")
     assert back["content_hash"] == thin.content_hash and back["slot_stride"] == 3

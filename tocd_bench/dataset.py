@@ -697,6 +697,8 @@ def open_datasets(folders: str | os.PathLike[str] | Sequence[str | os.PathLike[s
                       "content_hash": _sha256("+".join(d.content_hash for d in parts).encode()),
                       "parts": [{"folder": str(d.folder), "content_hash": d.content_hash,
                                  "counts": d.manifest["counts"]} for d in parts]}
+    if len(set(union.slot_strides)) > 1:  # no one stride to name: slot_strides has each
+        union.manifest.pop("slot_stride", None)
     return union
 
 
