@@ -249,9 +249,7 @@ class DatasetWriter:
         images : sequence of [H, W, 3] uint8
             The n frames.
         """
-        n = len(images)
-        if n == 0:
-            raise ValueError("an episode needs at least one slot")
+        n = len(images)  # an empty episode is refused by add_rows
         future, mask = future_actions(np.asarray(arrays["action"], np.float32), self.future_slots)
         given = {**arrays, "future_actions": future, "future_mask": mask}
         bad = next((k for k, a in given.items() if len(a) != n), None)
