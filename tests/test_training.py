@@ -1122,8 +1122,9 @@ def test_shipped_checkpoint_loads_with_its_recipe() -> None:
     assert beside.is_file(), f"no recipe beside {SHIPPED}"
     shipped_recipe = json.loads(beside.read_text())
     assert shipped_recipe["script"] == "scripts/train_tgcp.sh"
-    # two heads on the frozen trunk of the last DAgger round, one per guard: the trunk is
-    # what the default training config makes (same meta without the heads), both guards on
+    # the last DAgger round's own fact head for the light, a gap head trained on it frozen:
+    # the trunk is what the default training config makes (same meta without the heads),
+    # both guards on
     assert set(agent._guard) == {"light_stop", "light_distance", "lead_gap"}
     assert agent._green  # on the guards' facts, so on with both guards
     without_gap = TgcpAgent(TgcpConfig(guard_gap=False))
@@ -1138,7 +1139,10 @@ def test_shipped_checkpoint_loads_with_its_recipe() -> None:
                for d in calibration["data"].values())
     heads = shipped_recipe["heads"]
     assert [h["facts"] for h in heads] == [["light_distance", "light_stop"], ["lead_gap"]]
-    assert len({h["recipe"]["init"]["digest"] for h in heads}) == 1
+    trunk_head, gap_head = heads
+    assert trunk_head["recipe"]["config"]["agent"]["train_head_only"] is False
+    assert gap_head["recipe"]["config"]["agent"]["train_head_only"] is True
+    assert gap_head["recipe"]["init"]["path"] == trunk_head["checkpoint"]
     scales = checkpoint.load(SHIPPED, "agent", "tgcp")["meta"]["affordance_scales"]
     guarded = TgcpConfig(net=cfg, affordance_scales={**TgcpConfig().affordance_scales, **scales})
     blob = checkpoint.load(SHIPPED, "agent", "tgcp", TgcpTraining(guarded).meta())
@@ -1146,7 +1150,6 @@ def test_shipped_checkpoint_loads_with_its_recipe() -> None:
     assert all(checkpoint.plain(blob["meta"]["net"][k]) == checkpoint.plain(v)
                for k, v in trunk.items())
     for head, inside in zip(heads, blob["recipe"]["heads"], strict=True):
-        assert head["recipe"]["config"]["agent"]["train_head_only"] is True
         assert head["recipe"]["dataset"] == inside["recipe"]["dataset"]
         # the chain: each stage's datasets by hash, and the stage it was fine-tuned from
         stage = head["recipe"]
