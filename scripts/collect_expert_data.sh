@@ -16,13 +16,14 @@ expert_set() {  # seed
     $tb collect collect.episodes=300 collect.max_slots=1000 collect.seed="$1" \
       collect.slot_stride=4 collect.image_encoding=raw collect.out="data/s4_train_$1" progress=false
 }
-for pair in "0 100" "200 300"; do
-  read -r a b <<< "$pair"
-  expert_set "$a" & pa=$!
-  expert_set "$b" & pb=$!
-  wait $pa
-  wait $pb
-done
+expert_set 0 & a=$!
+expert_set 100 & b=$!
+wait $a
+wait $b
+expert_set 200 & a=$!
+expert_set 300 & b=$!
+wait $a
+wait $b
 [ -f data/val/manifest.json ] ||
   $tb collect collect.episodes=16 collect.max_slots=600 collect.seed=1 \
     'collect.towns=[test_town05,test_town06,test_town07,test_town08]' 'collect.routes=[0,4]' \

@@ -118,6 +118,19 @@ def test_a_set_without_scene_facts_mixes_with_one_that_has_them(tiny, tmp_path) 
     assert open_datasets([tiny, tiny]).affordances == ds.affordances
 
 
+def test_an_empty_episode_is_refused_and_writes_no_shard(tiny, tmp_path) -> None:
+    from tocd_bench.dataset import DatasetWriter
+
+    ds = Dataset(tiny)
+    writer = DatasetWriter(tmp_path / "w", ds.image_shape, 40, 25, affordances=ds.affordances)
+    sample = next(ds.samples())
+    arrays = {k: np.asarray(sample[k])[None][:0] for k in ds.fields
+              if k not in ("future_actions", "future_mask")}
+    with pytest.raises(ValueError, match="an episode needs at least one slot"):
+        writer.add_episode({"town": "t", "route": 0, "weather": "w", "episode": 0}, arrays, [])
+    assert writer.shards == [] and not list((tmp_path / "w").glob("*.npz"))
+
+
 def test_sets_with_different_scene_facts_mix_with_the_ones_they_share(tiny, tmp_path) -> None:
     from tocd_bench.dataset import DatasetWriter, open_datasets
 
