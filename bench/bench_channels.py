@@ -18,7 +18,7 @@ import numpy as np
 from tocd_bench_plugins.channels.awgn import AwgnChannel, AwgnConfig
 from tocd_bench_plugins.channels.ofdm import OfdmChannel, OfdmConfig
 
-from tocd_bench.base import Channel
+from tocd_bench.contract import Channel
 
 QAM_SCALE = np.sqrt(42.0)  # 64-QAM at unit average power
 

@@ -31,8 +31,11 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_world import make_driver  # noqa: E402 - sibling script, not a package
 
-from tocd_bench import registry  # noqa: E402
-from tocd_bench.base import Codec, Payload  # noqa: E402
+from tocd_bench.contract import (  # noqa: E402
+    Codec,
+    Payload,
+    registry,  # noqa: E402
+)
 
 PAPER_RATIO = {"jpeg": 0.232, "jpeg2000": 0.251, "bpg": 0.183}
 
@@ -150,7 +153,7 @@ def main() -> None:
                            meta={"shape": image.shape})
 
         def decode(self, payload, csi):
-            from tocd_bench.base import Decoded
+            from tocd_bench.contract import Decoded
 
             bgr = np.frombuffer(payload.data, np.uint8).reshape(payload.meta["shape"])
             return Decoded(image=cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB))

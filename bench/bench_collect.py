@@ -5,7 +5,7 @@ perturbations on) in one process as
 
 - baseline: world + camera + expert with its labels (``last_plan``), nothing written
   (run before and after the collection, averaged: the shared machine's load drifts);
-- collect: :func:`~tocd_bench.collect.record_episodes`, what ``tocd-bench collect``
+- collect: :func:`~tocd_bench.data.collect.record_episodes`, what ``tocd-bench collect``
   runs: the same driving plus PNG encoding and shard writing (hash, fsync) in a
   background thread, into a temporary folder.
 
@@ -24,11 +24,11 @@ from pathlib import Path
 
 from omegaconf import OmegaConf
 
-from tocd_bench import registry
-from tocd_bench.collect import drive_episode, episode_plan, record_episodes
 from tocd_bench.config.schema import CollectConfig
-from tocd_bench.dataset import Dataset
-from tocd_bench.score import ScoreConfig
+from tocd_bench.contract import registry
+from tocd_bench.data.collect import drive_episode, episode_plan, record_episodes
+from tocd_bench.data.dataset import Dataset
+from tocd_bench.loop.score import ScoreConfig
 
 
 def main() -> None:
@@ -40,6 +40,7 @@ def main() -> None:
     registry.discover([])
     world = registry.create("world", OmegaConf.create({"name": "pymunk_town"}))
     agent = registry.create("agent", OmegaConf.create({"name": "expert"}))
+    agent.bind_world(world)
     names = {"world": "pymunk_town", "agent": "expert"}
     cc = CollectConfig(episodes=args.episodes, max_slots=args.slots)
     score = ScoreConfig()

@@ -29,8 +29,8 @@ import torch
 from _training_speed import training_speed
 from omegaconf import OmegaConf
 
-from tocd_bench import registry
-from tocd_bench.dataset import Dataset
+from tocd_bench.contract import registry
+from tocd_bench.data.dataset import Dataset
 
 CODECS = ("jscc_ae", "jscc_vae")
 

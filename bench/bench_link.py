@@ -25,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from tocd_bench.base import Channel, ChannelOutput, PluginConfig
+from tocd_bench.contract import Channel, ChannelOutput, PluginConfig
 from tocd_bench.link import DigitalLink, LinkConfig, load_table
 
 DOCS = Path(__file__).resolve().parents[1] / "docs" / "link"

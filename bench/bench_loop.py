@@ -13,11 +13,10 @@ from __future__ import annotations
 import argparse
 import time
 
-from tocd_bench import registry
-from tocd_bench.base import Delay
+from tocd_bench.contract import Delay, registry
 from tocd_bench.link import DigitalLink, LinkConfig
-from tocd_bench.loop import ClosedLoop
-from tocd_bench.score import ScoreConfig
+from tocd_bench.loop.closed_loop import ClosedLoop
+from tocd_bench.loop.score import ScoreConfig
 
 ROWS = [
     ("raw", {}, "ideal"),

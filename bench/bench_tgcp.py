@@ -5,17 +5,14 @@ Inference, on real frames of a collected dataset, ``--threads`` torch threads:
 - baseline: the network straight from the checkpoint (eager, BatchNorm unfused);
 - agent: :meth:`TgcpAgent.act`, what the closed loop calls each slot (tensors from numpy,
   the network traced, frozen and optimised for inference on the current control step,
-  waypoint controller, fusion, guards), median and p90 over ``--slots``; and the same with
+  TCP's controller and fusion), median and p90 over ``--slots``; and the same with
   ``agent.optimize=false`` (the eager network, BatchNorm folded); each agent warmed up and
   timed in a loop of its own;
 - batched: the network on batches of 8 and 32 frames, ms per frame.
 
 Training, ``tocd-bench train``'s loss + AdamW step on the agent's default network
-(:mod:`_training_speed`: baseline batch reading, compute on a batch in memory, streamed);
-the default stem against a 4x4 patchify stem (fp32, a batch in memory), and reading PNG
-against raw frames; a guard head's step on the frozen trunk, as the recipe's head stages
-train it (batch 64, a batch in memory): baseline the whole TCP loss, against the head's own
-term on :meth:`TgcpNet.facts` (what ``agent.train_head_only`` runs), in fp32 and bf16.
+(:mod:`_training_speed`: baseline batch reading, compute on a batch in memory, streamed),
+and reading PNG against raw frames.
 
     .venv/bin/python bench/bench_tgcp.py [--data data/val] [--checkpoint PATH] [--steps 40]
 """
@@ -26,18 +23,16 @@ import argparse
 import itertools
 import tempfile
 import time
-from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 import torch
-from _training_speed import compute_rate, training_speed
+from _training_speed import training_speed
 from omegaconf import OmegaConf
 
-from tocd_bench import registry
-from tocd_bench.base import Delay, EdgeObservation, Measurements
-from tocd_bench.dataset import Dataset, reencode
+from tocd_bench.contract import Delay, EdgeObservation, Measurements, registry
+from tocd_bench.data.dataset import Dataset, reencode
 
 
 def _ms(samples: list[float]) -> tuple[float, float]:
@@ -46,16 +41,20 @@ def _ms(samples: list[float]) -> tuple[float, float]:
 
 
 def inference(data: Dataset, checkpoint: str | None, threads: int, slots: int) -> None:
-    from tocd_bench_plugins.agents._tgcp_model import TgcpNet, TgcpNetConfig
+    from tocd_bench_plugins.agents.tgcp import TgcpNetConfig
+    from tocd_bench_plugins.agents.tgcp.network import TgcpNet
 
-    from tocd_bench import checkpoint as ckpt
+    from tocd_bench.train import checkpoint as ckpt
 
     cfg = {"name": "tgcp", "threads": threads}
     if checkpoint:
         cfg["checkpoint"] = checkpoint
+    world = registry.create("world", "pymunk_town")  # the ego the controller steers
     agent = registry.create("agent", OmegaConf.create(cfg))
+    agent.bind_world(world)
     agent.reset(None)
     unoptimized = registry.create("agent", OmegaConf.create({**cfg, "optimize": False}))
+    unoptimized.bind_world(world)
     unoptimized.reset(None)
     samples = list(itertools.islice(data.samples(), slots))
     blob = ckpt.load(agent.checkpoint_path, "agent", "tgcp")
@@ -64,8 +63,7 @@ def inference(data: Dataset, checkpoint: str | None, threads: int, slots: int) -
     eager.eval()
 
     def tensors(batch: list[dict]) -> tuple[torch.Tensor, ...]:
-        frames = eager.cfg.frames  # a stacked-frame network gets the frame repeated
-        images = np.stack([np.concatenate([s["image"]] * frames, axis=-1) for s in batch])
+        images = np.stack([s["image"] for s in batch])
         return (torch.from_numpy(images).permute(0, 3, 1, 2),
                 torch.tensor([float(s["speed"]) for s in batch]),
                 torch.tensor([int(s["command"]) for s in batch]),
@@ -121,56 +119,9 @@ def inference(data: Dataset, checkpoint: str | None, threads: int, slots: int) -
         print(f"  batched net, batch {b:2d}       : {per_frame:5.2f} ms per frame")
 
 
-def head_training(data: Dataset, steps: int, batch_size: int = 64) -> None:
-    from tocd_bench_plugins.agents.tgcp import TgcpConfig, TgcpTraining
-
-    from tocd_bench.training import PRECISIONS
-
-    base = TgcpConfig()
-    cfg = replace(base, train_head_only=True,
-                  net=replace(base.net, affordances=("light_distance", "light_stop"),
-                              affordance_source="map"),
-                  affordance_scales={**base.affordance_scales, "light_distance": 30.0})
-    trainable = TgcpTraining(cfg)  # its loss: the heads' term on TgcpNet.facts
-    whole = TgcpTraining(replace(cfg, train_head_only=False))  # the whole TCP loss
-    for t in (trainable, whole):
-        t.check(data)
-    batch = next(data.batches(batch_size, shuffle=True, mix=8, drop_last=True))
-    print(f"guard head on the frozen trunk, batch {batch_size}, {steps} steps, "
-          f"{torch.get_num_threads()} thread(s), batch in memory:")
-    for precision in PRECISIONS:
-        rates = []
-        for name, loss_of in (("whole loss", whole), ("facts alone", trainable)):
-            torch.manual_seed(0)
-            model = trainable.model().train()  # the trunk frozen either way
-            rates.append(compute_rate(model, loss_of, batch, steps, precision, lr=1e-3))
-            label = f"{precision} {name}" + (" (baseline)" if name == "whole loss" else "")
-            print(f"  {label:37s}: {rates[-1]:6.0f} samples/s")
-        print(f"  {precision + ' speed-up':37s}: {rates[1] / rates[0]:6.2f}x")
-
-
-def stem_and_reading(data: Dataset, steps: int, batch_size: int = 32) -> None:
-    """The two costs a small trunk's training step pays on a CPU besides its convolutions:
-    the default stem's full-resolution stages against a 4x4 patchify stem (compute on a
-    batch in memory, fp32), and PNG frames against raw ones (reading alone, the same 4
-    shards copied both ways into a temporary folder)."""
-    from tocd_bench_plugins.agents._tgcp_model import TgcpNetConfig
-    from tocd_bench_plugins.agents.tgcp import TgcpConfig, TgcpTraining
-
-    patchify = TgcpNetConfig(channels=(48, 64, 96, 128), strides=(4, 2, 2, 1),
-                             kernels=(4, 3, 3, 3))
-    base = TgcpConfig()
-    batch = next(data.batches(batch_size, shuffle=True, mix=8, drop_last=True))
-    print(f"stem, fp32 loss + AdamW, batch {batch_size} in memory, {steps} steps, "
-          f"{torch.get_num_threads()} thread(s):")
-    rates = []
-    for name, net in (("default stem (baseline)", base.net), ("4x4 patchify stem", patchify)):
-        trainable = TgcpTraining(replace(base, net=net))
-        torch.manual_seed(0)
-        rates.append(compute_rate(trainable.model().train(), trainable, batch, steps))
-        print(f"  {name:37s}: {rates[-1]:6.0f} samples/s")
-    print(f"  {'patchify speed-up':37s}: {rates[1] / rates[0]:6.2f}x")
-
+def reading(data: Dataset, batch_size: int = 32) -> None:
+    """PNG frames against raw ones: reading batches alone, the same 4 shards copied both
+    ways into a temporary folder."""
     with tempfile.TemporaryDirectory() as tmp:
         first = range(min(4, len(data.shards)))
         sets = {}
@@ -200,11 +151,11 @@ def main() -> None:
     for threads in (1, 2):
         inference(data, args.checkpoint, threads, args.slots)
     torch.set_num_threads(2)
-    from tocd_bench_plugins.agents.tgcp import TgcpConfig, TgcpTraining
+    from tocd_bench_plugins.agents.tgcp import TgcpConfig
+    from tocd_bench_plugins.agents.tgcp.training import TgcpTraining
 
     training_speed("tgcp", TgcpTraining(TgcpConfig()), data, args.steps, args.batch_size)
-    stem_and_reading(data, args.steps, args.batch_size)
-    head_training(data, args.steps)
+    reading(data, args.batch_size)
 
 
 if __name__ == "__main__":

@@ -29,7 +29,7 @@ import numpy as np
 from tocd_bench_plugins.worlds.pymunk_town import CameraConfig, PymunkTown, PymunkTownConfig
 from tocd_bench_plugins.worlds.pymunk_town import camera as cam
 
-from tocd_bench.base import Action, Delay, EdgeObservation, Observation
+from tocd_bench.contract import Action, Delay, EdgeObservation, Observation
 
 DOCS = Path(__file__).resolve().parents[1] / "docs" / "camera"
 EPISODE_SLOTS = 500  # episodes are cut here so that a run visits several routes and weathers
@@ -49,12 +49,14 @@ def pursuit(obs: Observation) -> Action:
     return Action(steer, float(np.clip(0.6 * err, 0, 1)), float(np.clip(-0.6 * err, 0, 1)))
 
 
-def make_driver():
-    """``(name, reset(route), act(obs))`` of the expert if available, else pure pursuit."""
+def make_driver(world: PymunkTown):
+    """``(name, reset(route), act(obs))`` of the expert steering ``world``'s ego if
+    available, else pure pursuit."""
     try:
         from tocd_bench_plugins.agents.expert import ExpertAgent, ExpertConfig
 
         agent = ExpertAgent(ExpertConfig(name="expert"))
+        agent.bind_world(world)
         delay = Delay()
 
         def act(obs: Observation) -> Action:
@@ -86,7 +88,7 @@ def run(height: int, width: int, slots: int, town: str, weather: str, split: boo
     """Drive ``slots`` slots; with ``split``, time the world's parts (adds some overhead)."""
     world = PymunkTown(PymunkTownConfig(name="pymunk_town",
                                         camera=CameraConfig(height=height, width=width)))
-    name, reset, act = make_driver()
+    name, reset, act = make_driver(world)
     totals: dict[str, float] = defaultdict(float)
     n, episodes, route = 0, 0, 0
     wall, cpu = 0.0, 0.0
@@ -156,7 +158,7 @@ def busy(obs: Observation) -> bool:
 def write_docs(town: str) -> None:
     DOCS.mkdir(parents=True, exist_ok=True)
     world = PymunkTown(PymunkTownConfig(name="pymunk_town"))
-    _, reset, act = make_driver()
+    _, reset, act = make_driver(world)
     slots = None
     tiles = []
     for weather in world.weathers():

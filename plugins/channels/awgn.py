@@ -2,51 +2,13 @@
 
 from __future__ import annotations
 
-import math
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
-from tocd_bench.base import Channel, ChannelOutput, PluginConfig
-from tocd_bench.registry import register_channel
+from tocd_bench.contract import Channel, ChannelOutput, PluginConfig, register_channel
 
-# Below -100 dB the noise power (1e10) stops meaning anything, and far below it
-# overflows float32; above 200 dB it underflows. Neither is a channel anyone sweeps.
-SNR_DB_RANGE = (-100.0, 200.0)
-
-
-def check_snr_db(snr_db: float) -> float:
-    """``snr_db`` as a float, or ``ValueError`` naming the key."""
-    lo, hi = SNR_DB_RANGE
-    if isinstance(snr_db, bool) or not isinstance(snr_db, (int, float)) or not math.isfinite(
-        snr_db
-    ):
-        raise ValueError(f"channel.snr_db must be a finite number [dB], got {snr_db!r}")
-    if not lo <= snr_db <= hi:
-        raise ValueError(f"channel.snr_db must be in [{lo:g}, {hi:g}] dB, got {snr_db!r}")
-    return float(snr_db)
-
-
-def complex_noise(rng: np.random.Generator, shape: tuple[int, ...], var: float) -> np.ndarray:
-    """Circularly-symmetric complex Gaussian noise CN(0, ``var``).
-
-    Output
-    ------
-    : ``shape``, complex64
-    """
-    out = np.empty(shape, dtype=np.complex64)
-    parts = out.view(np.float32)  # interleaved real, imaginary
-    rng.standard_normal(out=parts, dtype=np.float32)
-    parts *= np.float32(math.sqrt(var / 2.0))
-    return out
-
-
-def as_symbols(symbols: np.ndarray) -> np.ndarray:
-    """The ``[n]`` complex64 view of a channel input, or ``ValueError``."""
-    z = np.asarray(symbols)
-    if z.ndim != 1:
-        raise ValueError(f"a channel transmits a 1-D [n] symbol vector, got shape {z.shape}")
-    return z.astype(np.complex64, copy=False)
+from ._noise import as_symbols, check_snr_db, complex_noise
 
 
 @dataclass
@@ -81,6 +43,9 @@ class AwgnChannel(Channel):
     def __init__(self, cfg: AwgnConfig) -> None:
         super().__init__(cfg)
         self.no = 10.0 ** (-check_snr_db(cfg.snr_db) / 10.0)
+
+    def at_snr(self, snr_db: float) -> AwgnChannel:
+        return AwgnChannel(replace(self.cfg, snr_db=snr_db))
 
     def transmit(self, symbols: np.ndarray) -> ChannelOutput:
         z = as_symbols(symbols)

@@ -6,8 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tocd_bench.base import Channel, ChannelOutput, PluginConfig
-from tocd_bench.registry import register_channel
+from tocd_bench.contract import Channel, ChannelOutput, PluginConfig, register_channel
 
 
 @dataclass

@@ -4,14 +4,13 @@ from __future__ import annotations
 
 import math
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 
-from tocd_bench.base import Channel, ChannelOutput, PluginConfig
-from tocd_bench.registry import register_channel
+from tocd_bench.contract import Channel, ChannelOutput, PluginConfig, register_channel
 
-from .awgn import as_symbols, check_snr_db, complex_noise
+from ._noise import as_symbols, check_snr_db, complex_noise
 
 MODELS = ("frequency", "time")
 # ZF divides by |H|^2; a floor keeps a (probability ~1e-20) spectral null finite.
@@ -118,6 +117,9 @@ class OfdmChannel(Channel):
                 RuntimeWarning,
                 stacklevel=2,
             )
+
+    def at_snr(self, snr_db: float) -> OfdmChannel:
+        return OfdmChannel(replace(self.cfg, snr_db=snr_db))
 
     def transmit(self, symbols: np.ndarray) -> ChannelOutput:
         z = as_symbols(symbols)

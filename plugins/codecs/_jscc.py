@@ -22,20 +22,21 @@ from pathlib import Path
 from typing import Any, ClassVar
 
 import numpy as np
-from tocd_bench_plugins.codecs._jscc_net import (
-    JsccNet,
-    JsccNetConfig,
-    kl_to_standard_normal,
-    lmmse_gain,
-    power_normalise,
-    sample_latent,
-    to_complex,
-    to_real,
-)
 
-from tocd_bench.base import Channel, ChannelOutput, Codec, Decoded, Payload, Plugin, PluginConfig
-from tocd_bench.dataset import Dataset
-from tocd_bench.training import Trainable
+from tocd_bench.contract import (
+    Channel,
+    ChannelOutput,
+    Codec,
+    Decoded,
+    Payload,
+    Plugin,
+    PluginConfig,
+    Trainable,
+)
+from tocd_bench.data.dataset import Dataset
+
+from ._jscc_config import JsccNetConfig
+from ._symbols import lmmse_gain, to_complex, to_real
 
 CHECKPOINTS = Path(__file__).resolve().parent / "checkpoints"
 
@@ -87,14 +88,16 @@ class JsccCodec(Codec):
 
     def version(self) -> str:
         """Plugin version and the checkpoint's hash: other weights, other results."""
-        from tocd_bench import checkpoint
+        from tocd_bench.train import checkpoint
 
         return f"1+{checkpoint.digest(self.checkpoint_path)}"
 
     def _load(self) -> None:
         import torch
 
-        from tocd_bench import checkpoint
+        from tocd_bench.train import checkpoint
+
+        from ._jscc_net import JsccNet
 
         net = checkpoint.load_model(
             self.checkpoint_path, "codec", self.cfg.name,
@@ -118,6 +121,8 @@ class JsccCodec(Codec):
     def encode_batch(self, images: np.ndarray) -> np.ndarray:
         """``[B, H, W, 3]`` uint8 -> ``[B, l_z]`` complex64 symbols."""
         import torch
+
+        from ._jscc_net import power_normalise
 
         if self._encoder is None:
             self._load()
@@ -151,8 +156,8 @@ class JsccCodec(Codec):
 
     def trainable(self, peers: dict[str, Plugin]) -> JsccTraining:
         channel = peers.get("channel")
-        if not isinstance(channel, Channel) or channel.noiseless or not hasattr(
-                channel.cfg, "snr_db"):
+        if not isinstance(channel, Channel) or channel.noiseless or channel.at_snr(
+                self.cfg.train_snr_db[0]) is None:
             name = getattr(getattr(channel, "cfg", None), "name", channel)
             raise ValueError(f"codec {self.cfg.name} trains over a noisy channel with an "
                              f"snr_db, not {name!r}: add channel=ofdm or channel=awgn")
@@ -188,6 +193,8 @@ class JsccTraining(Trainable):
         self.beta = float(getattr(codec.cfg, "beta", 0.0))
 
     def model(self) -> Any:
+        from ._jscc_net import JsccNet
+
         return JsccNet(self.codec.net_config())
 
     def meta(self) -> dict[str, Any]:
@@ -207,7 +214,7 @@ class JsccTraining(Trainable):
         ``z`` passed straight through the (linear, ZF-equalised) channel."""
         import torch
 
-        channel = type(self.channel)(dataclasses.replace(self.channel.cfg, snr_db=snr_db))
+        channel = self.channel.at_snr(snr_db)
         channel.seed(np.random.default_rng(seed))
         sent = to_complex(z.detach().numpy())
         outs = [channel.transmit(row) for row in sent]
@@ -221,6 +228,8 @@ class JsccTraining(Trainable):
 
     def loss(self, model: Any, batch: dict[str, np.ndarray]) -> dict[str, Any]:
         import torch
+
+        from ._jscc_net import kl_to_standard_normal, power_normalise, sample_latent
 
         x = torch.from_numpy(batch["image"]).permute(0, 3, 1, 2)
         target = x.float() / 255.0

@@ -13,59 +13,11 @@ Symbols are carried as reals: ``[B, 2 l_z]`` with complex symbol i = ``(x[2i], x
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field
 
-import numpy as np
 import torch
 from torch import nn
 
-DOWNSAMPLE = 16  # four stride-2 stages
-
-
-@dataclass
-class JsccNetConfig:
-    """Sizes of the JSCC network; every layer size is derived from these fields.
-
-    Parameters
-    ----------
-    image_height, image_width : int
-        Frame size [px]; both multiples of 16. The network accepts only this size.
-    l_z : int
-        Complex channel symbols per frame (the paper: 1024).
-    channels : list[int]
-        Output channels of the four stride-2 encoder stages (the decoder mirrors them).
-    variational : bool
-        The encoder outputs a mean and a log-variance per real symbol dimension
-        (JSCC-VAE, JSCC-VIB) instead of the symbols themselves (JSCC-AE).
-    """
-
-    image_height: int = 96
-    image_width: int = 256
-    l_z: int = 1024
-    channels: list[int] = field(default_factory=lambda: [32, 64, 96, 128])
-    variational: bool = False
-
-    def grid(self) -> tuple[int, int]:
-        """Height and width of the latent map [cells]."""
-        return self.image_height // DOWNSAMPLE, self.image_width // DOWNSAMPLE
-
-    def latent_channels(self) -> int:
-        """Channels of the latent map: enough cells for the ``2 l_z`` reals."""
-        h, w = self.grid()
-        return math.ceil(2 * self.l_z / (h * w))
-
-    def validate(self) -> None:
-        """Raise a one-line ``ValueError`` naming the first inconsistent field."""
-        for key in ("image_height", "image_width"):
-            value = getattr(self, key)
-            if value < DOWNSAMPLE or value % DOWNSAMPLE:
-                raise ValueError(f"codec.net.{key} must be a positive multiple of "
-                                 f"{DOWNSAMPLE}, got {value}")
-        if self.l_z < 1:
-            raise ValueError(f"codec.l_z must be >= 1, got {self.l_z}")
-        if len(self.channels) != 4 or min(self.channels) < 1:
-            raise ValueError(f"codec.net.channels must be 4 positive widths, got "
-                             f"{list(self.channels)}")
+from ._jscc_config import JsccNetConfig
 
 
 def _stage(c_in: int, c_out: int, kernel: int) -> list[nn.Module]:
@@ -150,32 +102,3 @@ def sample_latent(mean: torch.Tensor, log_var: torch.Tensor) -> torch.Tensor:
 def kl_to_standard_normal(mean: torch.Tensor, log_var: torch.Tensor) -> torch.Tensor:
     """KL(N(mean, var) || N(0, 1)) per real dimension [nats], averaged: a scalar."""
     return 0.5 * (mean.pow(2) + log_var.exp() - 1.0 - log_var).mean()
-
-
-def to_complex(x: np.ndarray) -> np.ndarray:
-    """``[..., 2 l_z]`` reals -> ``[..., l_z]`` complex64 symbols."""
-    pairs = np.ascontiguousarray(x, dtype=np.float32)
-    return pairs.view(np.complex64)
-
-
-def to_real(z: np.ndarray) -> np.ndarray:
-    """``[..., l_z]`` complex symbols -> ``[..., 2 l_z]`` float32 reals."""
-    return np.ascontiguousarray(z, dtype=np.complex64).view(np.float32)
-
-
-def lmmse_gain(noise_var: np.ndarray) -> np.ndarray:
-    r"""Per-real gain :math:`1 / (1 + \sigma^2_i)` that turns ZF-equalised symbols into the
-    linear MMSE estimate of a unit-power symbol: a deeply faded subcarrier, whose ZF output
-    is mostly amplified noise, then reaches the decoder near zero instead of huge.
-
-    Input
-    -----
-    noise_var : [..., l_z], float32
-        Effective noise variance of each symbol after equalisation.
-
-    Output
-    ------
-    : [..., 2 l_z], float32, to multiply :func:`to_real` of the received symbols by
-    """
-    gain = (1.0 / (1.0 + np.asarray(noise_var, np.float32))).astype(np.float32)
-    return np.repeat(gain, 2, axis=-1)

@@ -19,7 +19,7 @@ from typing import Any, ClassVar
 
 import numpy as np
 
-from tocd_bench.base import ChannelOutput, Codec, Decoded, Payload
+from tocd_bench.contract import ChannelOutput, Codec, Decoded, Payload
 
 
 def check_target_ratio(value: float | None) -> None:

@@ -43,8 +43,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from tocd_bench.base import Payload, PluginConfig
-from tocd_bench.registry import register_codec
+from tocd_bench.contract import Payload, PluginConfig, register_codec
 
 from ._rate import RateControlledCodec, run_tool, stderr_tail
 

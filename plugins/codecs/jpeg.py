@@ -7,8 +7,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from tocd_bench.base import PluginConfig
-from tocd_bench.registry import register_codec
+from tocd_bench.contract import PluginConfig, register_codec
 
 from ._rate import RateControlledCodec, quiet_opencv
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from tocd_bench.registry import register_codec
+from tocd_bench.contract import register_codec
 
 from ._jscc import JsccCodec, JsccConfig
 

@@ -6,8 +6,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tocd_bench.base import ChannelOutput, Codec, Decoded, Payload, PluginConfig
-from tocd_bench.registry import register_codec
+from tocd_bench.contract import ChannelOutput, Codec, Decoded, Payload, PluginConfig, register_codec
 
 
 @dataclass

@@ -14,9 +14,9 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any
 
-from tocd_bench.base import Delay
+from tocd_bench.contract import Delay
 from tocd_bench.link import LinkConfig
-from tocd_bench.score import ScoreConfig
+from tocd_bench.loop.score import ScoreConfig
 
 
 @dataclass
@@ -132,7 +132,7 @@ class CollectConfig:
     Episode i drives town ``towns[i % T]`` in weather ``weathers[(i + i // T) % W]`` on a
     route id drawn from ``routes`` (a half-open range ``[start, stop)``) by a hash of
     (``seed``, town, weather, i), with episode seed
-    :func:`~tocd_bench.loop.episode_seed` of (``seed``, town, route, weather, i).
+    :func:`~tocd_bench.loop.closed_loop.episode_seed` of (``seed``, town, route, weather, i).
     """
 
     episodes: int = 8
@@ -144,9 +144,9 @@ class CollectConfig:
     seed: int = 0  # base of every episode seed
     out: str | None = None  # dataset folder; null: the job's Hydra run dir
     image_encoding: str = "png"  # frames on disk: png (lossless, ~45 KB a frame) or raw
-    # (74 KB, nothing to decode when training: tocd_bench.dataset)
+    # (74 KB, nothing to decode when training: tocd_bench.data.dataset)
     slot_stride: int = 1  # keep every k-th slot of each episode, labels from all of them:
-    # k times the episodes in the same rows (tocd_bench.dataset)
+    # k times the episodes in the same rows (tocd_bench.data.dataset)
     perturb: PerturbConfig = field(default_factory=PerturbConfig)
     dagger: DaggerConfig = field(default_factory=DaggerConfig)
 
@@ -187,9 +187,6 @@ class TrainConfig:
     val_every: int = 500  # [steps] validation (and checkpoint) period
     val_batches: int | None = 40  # cap on validation batches; null: the whole set
     threads: int | None = None  # torch intra-op threads; null: torch's default
-    precision: str = "fp32"  # fp32, or bf16: training's forward passes and loss under
-    # bfloat16 autocast, the model's outputs cast back to fp32 for the loss (weights,
-    # gradients, optimiser and validation stay fp32)
     ema_decay: float | None = None  # validate and save an exponential moving average of
     # the weights with this decay per step (e.g. 0.999, ramped up over the first steps);
     # null: the last step's weights
@@ -197,6 +194,9 @@ class TrainConfig:
     resume: str | None = None  # a last.pt to continue from
     init: str | None = None  # a model.pt / last.pt whose weights start a new run (fine-tuning)
     out: str | None = None  # output folder; null: the job's Hydra run dir
+    install: str | None = None  # also install the trained model here as a shipped
+    # checkpoint (DEST.pt + DEST.json, the recipe with each dataset's manifest summary and
+    # the chain of train.init recipes), keeping what the plugin needs to act
 
 
 @dataclass

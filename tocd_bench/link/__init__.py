@@ -47,7 +47,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from tocd_bench.base import Channel, ChannelOutput
+from tocd_bench.contract import Channel, ChannelOutput
 
 if TYPE_CHECKING:
     from tocd_bench.link.abstraction import BlerTable

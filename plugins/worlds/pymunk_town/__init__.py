@@ -20,16 +20,17 @@ import cv2
 import numpy as np
 import pymunk
 
-from tocd_bench.base import (
+from tocd_bench.contract import (
     Action,
     Event,
     Measurements,
     Observation,
     PluginConfig,
     StepInfo,
+    VehicleSpec,
     World,
+    register_world,
 )
-from tocd_bench.registry import register_world
 
 from . import camera as cam
 from .privileged import ACTOR_KINDS, ActorList, ActorState, LightMap, LightState, PrivilegedState
@@ -109,6 +110,9 @@ class PymunkTown(World):
 
     def __init__(self, cfg: PymunkTownConfig) -> None:
         super().__init__(cfg)
+        ego = VehicleParams()
+        self.vehicle = VehicleSpec(wheelbase=ego.lf + ego.lr, rear_axle=ego.lr,
+                                   max_steer=ego.max_steer, length=ego.length, width=ego.width)
         self.cfg: PymunkTownConfig = cfg
         # OpenCV's thread pool costs more than it saves on 96x256 warps, and parallel
         # jobs (joblib) already use the cores
@@ -316,9 +320,7 @@ class PymunkTown(World):
         # camera
         apos, adir = self._poses
         corners, colours = self._shape[3], self._shape[4]
-        braking = self.traffic.v_braking if self.cfg.brake_lamps else None
-        scene = cam.Scene(apos, adir, corners, self._up, colours, self.light_state, self._lamps,
-                          braking)
+        scene = cam.Scene(apos, adir, corners, self._up, colours, self.light_state, self._lamps)
         self.effects.k = int(self.camera_rng.integers(1 << 30))
         image = self.camera.render((x, y, h), scene, self.effects)
         obs = Observation(image, meas,

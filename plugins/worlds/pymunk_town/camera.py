@@ -32,8 +32,6 @@ PARKED_COLOUR = (110, 100, 90)
 PED_COLOUR = (240, 120, 20)
 LIGHT_COLOURS = ((40, 255, 60), (255, 210, 0), (255, 30, 30))
 TAIL_LAMP, HEAD_LAMP = (255, 40, 30), (255, 245, 200)
-# where brake lamps are drawn they outshine the tail lamps, as on a real car
-BRAKE_LAMP, DIM_TAIL_LAMP = (255, 30, 20), (160, 25, 20)
 SHIFT = 2  # fixed-point bits for sub-pixel polygon drawing
 
 
@@ -292,24 +290,12 @@ class Camera:
             cv2.fillConvexPoly(img, cv2.convexHull(pts[n].reshape(8, 2)), body, cv2.LINE_AA,
                                SHIFT)
             cv2.fillConvexPoly(img, tops[n], lid, cv2.LINE_AA, SHIFT)
-            night = k < scene.lamps
-            braking = scene.braking is not None and k < len(scene.braking) and scene.braking[k]
-            if not (night or braking):
+            if k >= scene.lamps:  # lamps on at night only
                 continue
             rear = (scene.dir[k] * back).real > 0
-            if braking and rear:
-                # two rear lamps and the centre high-mounted stop lamp, day and night
-                near = inv[n, 2, 0]
-                spots = [(0.0, 0.55, 0.2 * near), (1.0, 0.55, 0.2 * near),
-                         (0.5, 0.9, 0.12 * near)]
-                colour = BRAKE_LAMP
-            elif night:
-                # seen from behind: red tail lamps at the rear corners, else white head lamps
-                spots = [(a, 0.55, 0.15 * inv[n, 0, 0]) for a in (0.0, 1.0)]
-                tail = TAIL_LAMP if scene.braking is None else DIM_TAIL_LAMP
-                colour = tail if rear else HEAD_LAMP
-            else:
-                continue
+            # seen from behind: red tail lamps at the rear corners, else white head lamps
+            spots = [(a, 0.55, 0.15 * inv[n, 0, 0]) for a in (0.0, 1.0)]
+            colour = TAIL_LAMP if rear else HEAD_LAMP
             # spot: at fraction a from the left to the right corner of the face seen (rear:
             # corners 2, 3; front: 0, 1), at height fraction w of the box, radius [px]
             c0, c1 = pts[n, 2:4] if rear else pts[n, 0:2]  # each [2 (bottom, top), 2 (u, v)]
@@ -398,9 +384,6 @@ class Scene:
         ``[K]`` int light states (index into ``LIGHT_COLOURS``).
     lamps : int
         The first ``lamps`` actors show head/tail lamps (NPC vehicles at night).
-    braking : numpy.ndarray | None
-        ``[N]`` bool: which of the first ``N`` actors (NPC vehicles) have lit brake lamps;
-        ``None``: the world draws no brake lamps (and its tail lamps at full brightness).
     """
 
     pos: np.ndarray
@@ -410,7 +393,6 @@ class Scene:
     colours: list[tuple[tuple[int, int, int], tuple[int, int, int]]]
     light_state: np.ndarray
     lamps: int = 0
-    braking: np.ndarray | None = None
 
 
 def actor_shapes(n_vehicles: int, n_peds: int, n_parked: int, vehicle_colour: np.ndarray

@@ -11,7 +11,9 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from tocd_bench.base import Route
+from tocd_bench.contract import Route
+
+ACTOR_KINDS = ("vehicle", "pedestrian", "parked")  # ``actor_kind`` codes
 
 
 @dataclass
@@ -100,11 +102,13 @@ class PrivilegedState:
     actor_size : numpy.ndarray | None
         ``[M, 2]`` float64 length and width [m].
     actor_kind : numpy.ndarray | None
-        ``[M]`` int8: 0 vehicle, 1 pedestrian, 2 parked (see ``ACTOR_KINDS``).
+        ``[M]`` int8: index into ``actor_kinds``.
     junction : bool
         Whether the ego is inside a junction its route crosses.
     target_index : int
         Index into ``route.points`` of the target point in the measurements.
+    actor_kinds : tuple[str, ...]
+        The kind each ``actor_kind`` code names (:data:`ACTOR_KINDS`).
     """
 
     slot: int
@@ -124,9 +128,8 @@ class PrivilegedState:
     actor_kind: np.ndarray | None = None
     junction: bool = False
     target_index: int = 0
+    actor_kinds: tuple[str, ...] = ACTOR_KINDS
 
-
-ACTOR_KINDS = ("vehicle", "pedestrian", "parked")  # ``actor_kind`` codes
 
 
 class ActorList(Sequence[ActorState]):

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from tocd_bench.base import Route
+from tocd_bench.contract import Route
 
 from .towns import LANEFOLLOW, LEFT, RIGHT, STRAIGHT, Town, resample
 

@@ -61,7 +61,6 @@ class Traffic:
     PARK_CLEAR = 12.0  # [m] parked cars keep this far from either end of a road
     CROSS_CLEAR = 9.0  # [m] pedestrians start crossing this far from either end of a road
     PED_MARGIN = 0.5  # [m] a crossing pedestrian waits this close to a vehicle's footprint
-    BRAKE_LAMP_DECEL = 0.5  # [m/s^2] an NPC braking harder than this lights its brake lamps
 
     def __init__(self, town: Town, p: TrafficParams, rng: np.random.Generator,
                  ego_xy: np.ndarray) -> None:
@@ -185,13 +184,6 @@ class Traffic:
     def p_vel(self) -> np.ndarray:
         """``[P, 2]`` pedestrian velocities [m/s]."""
         return _xy(self.p_cvel)
-
-    @property
-    def v_braking(self) -> np.ndarray:
-        """``[N]`` bool: NPCs whose brake lamps are lit, braking or held at a standstill (a
-        standing car whose driver has released the brake is about to drive off)."""
-        standing = (self.v_speed < 0.05) & (self._acc <= 0.0)
-        return (self._acc < -self.BRAKE_LAMP_DECEL) | standing
 
     # ------------------------------------------------------------------ state
     def lights(self, t: float) -> tuple[np.ndarray, np.ndarray]:

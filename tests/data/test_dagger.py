@@ -1,0 +1,58 @@
+"""On-policy collection (DAgger): a learner drives, the expert labels every slot."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from conftest import one_line_error
+from fixtures.tiny import COLLECT
+
+pytest.importorskip("torch")
+
+from tocd_bench_plugins.agents.tgcp.agent import __version__ as tgcp_version  # noqa: E402
+
+from tocd_bench.cli import main  # noqa: E402
+from tocd_bench.data.dataset import Dataset  # noqa: E402
+from tocd_bench.train import checkpoint  # noqa: E402
+
+
+def test_dagger_collection_drives_with_the_learner_and_labels_with_the_expert(
+        trained, tmp_path) -> None:
+    def collect(name: str, *extra: str) -> Dataset:
+        assert main(["collect", *COLLECT, "collect.episodes=1", "collect.perturb.episode_prob=0",
+                     f"collect.out={tmp_path / name}", f"hydra.run.dir={tmp_path / name}-job",
+                     *extra]) == 0
+        return Dataset(tmp_path / name)
+
+    driver = f"collect.dagger.driver={{name:tgcp,checkpoint:'{trained.model}'}}"
+    plain = collect("plain")
+    learner = collect("learner", driver, "collect.dagger.beta=0")
+    expert = collect("expert", driver, "collect.dagger.beta=1")
+    # the labeller driving every window is the plain collection, shard for shard
+    assert expert.content_hash == plain.content_hash
+    shard = learner.load_shard(0)
+    assert shard["perturbed"].all()  # the learner's command at every slot
+    assert not np.allclose(shard["action"], shard["executed"])  # labels are the expert's
+    manifest = json.loads((tmp_path / "learner" / "manifest.json").read_text())
+    assert manifest["recipe"]["versions"]["plugins"]["driver"]["version"] == \
+        f"{tgcp_version}+{checkpoint.digest(trained.model)}"
+
+
+def test_dagger_collection_errors_are_one_line(sandbox, capsys, tmp_path) -> None:
+    base = ["collect", *COLLECT, "collect.episodes=1"]
+    cases = [
+        (["collect.dagger.beta=1.5", "collect.dagger.driver=tgcp"],
+         "collect.dagger.beta must be in [0, 1]"),
+        (["collect.dagger.window=[50,10]", "collect.dagger.driver=tgcp"],
+         "collect.dagger.window must be [min, max]"),
+        (["collect.dagger.driver={name:nope}"], "unknown agent 'nope'"),
+        (["collect.dagger.driver={checkpoint:x.pt}"], "collect.dagger.driver must name an agent"),
+        ([f"collect.dagger.driver={{name:tgcp,checkpoint:'{tmp_path / 'none.pt'}'}}"],
+         "none.pt not found"),
+    ]
+    for i, (extra, message) in enumerate(cases):
+        err = one_line_error(capsys, [*base, *extra, f"collect.out={tmp_path / str(i)}",
+                                      f"hydra.run.dir=job{i}"])
+        assert message in err, (extra, err)

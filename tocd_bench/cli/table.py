@@ -1,0 +1,75 @@
+"""``tocd-bench table``: a ranked table over result records."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from tocd_bench.report.tables import FORMATS
+
+DEFAULT_PATHS = ("outputs", "multirun")
+
+
+def default_paths() -> list[Path]:
+    """Hydra's default output folders (``outputs``, ``multirun``) that exist here."""
+    return [Path(p) for p in DEFAULT_PATHS if Path(p).exists()]
+
+
+def register(app: typer.Typer) -> None:
+    @app.command("table")
+    def table(
+        paths: Annotated[
+            list[Path] | None,
+            typer.Argument(
+                help="Record files or folders searched for record.json "
+                "[default: outputs, multirun]",
+                show_default=False,
+            ),
+        ] = None,
+        by: Annotated[
+            str | None,
+            typer.Option(
+                "--by",
+                help="Comma-separated dotted config keys to group by [default: the keys that vary]",
+                show_default=False,
+            ),
+        ] = None,
+        sort: Annotated[
+            str | None,
+            typer.Option(
+                "--sort",
+                help="Metric (driving_score, route_completion, ...) or config key to rank by "
+                "[default: driving_score]",
+                show_default=False,
+            ),
+        ] = None,
+        fmt: Annotated[
+            str,
+            typer.Option("--format", "-f", help=f"Output format: {', '.join(FORMATS)}"),
+        ] = "rich",
+    ) -> None:
+        """Rank configurations by mean driving score, from the records of runs and sweeps."""
+        from tocd_bench.report.results import read_records
+        from tocd_bench.report.tables import print_table
+
+        if fmt not in FORMATS:
+            raise ValueError(f"unknown --format {fmt!r}; choose from {', '.join(FORMATS)}")
+        if not paths:
+            paths = default_paths()
+            if not paths:
+                raise FileNotFoundError(
+                    "no results folder here (looked for outputs/ and multirun/); "
+                    "pass PATHS or run `tocd-bench run` first"
+                )
+
+        def warn(exc: Exception) -> None:
+            print(f"warning: skipped {exc}", file=sys.stderr)
+
+        records = read_records(paths, on_error=warn)
+        if not records:
+            raise FileNotFoundError(f"no result records under {', '.join(map(str, paths))}")
+        keys = [k.strip() for k in by.split(",") if k.strip()] if by else None
+        print_table(records, by=keys, sort=sort, fmt=fmt)

@@ -1,0 +1,56 @@
+"""What a trainable plugin hands to ``tocd-bench train`` (:mod:`tocd_bench.train`)."""
+
+from __future__ import annotations
+
+import abc
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+if TYPE_CHECKING:
+    import torch
+
+    from tocd_bench.data.dataset import Dataset
+
+
+class Trainable(abc.ABC):
+    """What a plugin hands to the trainer: a model, its meta, and batch -> loss.
+
+    ``kind`` and ``plugin`` name the plugin whose checkpoints these are (filled in by
+    the trainer from the config).
+    """
+
+    kind: str = ""
+    plugin: str = ""
+
+    @abc.abstractmethod
+    def model(self) -> torch.nn.Module:
+        """A freshly initialised model (the trainer seeds torch before calling this)."""
+
+    @abc.abstractmethod
+    def meta(self) -> dict[str, Any]:
+        """What the weights mean (sizes, input shape, label definitions): saved in every
+        checkpoint and compared on loading."""
+
+    def check(self, dataset: Dataset) -> None:  # noqa: B027 - optional hook
+        """Raise a one-line ``ValueError`` if ``dataset`` cannot train this model."""
+
+    #: per-slot fields :meth:`select` reads; empty: every training slot is used
+    select_fields: tuple[str, ...] = ()
+
+    def select(self, fields: dict[str, np.ndarray], rng: np.random.Generator) -> np.ndarray:
+        """Which slots of one training episode to train on: ``[n]`` bool from its
+        :attr:`select_fields` arrays (e.g. thinning out standstill), drawing from ``rng``."""
+        raise NotImplementedError
+
+    @abc.abstractmethod
+    def loss(self, model: torch.nn.Module, batch: dict[str, np.ndarray]) -> dict[str, Any]:
+        """Scalar loss tensors for a batch of :meth:`Dataset.batches`; ``total`` is
+        minimised, the other terms are logged."""
+
+    def acting(self, meta: dict[str, Any], state: dict[str, Any]
+               ) -> tuple[dict[str, Any], dict[str, Any]]:
+        """The meta and weights an installed checkpoint keeps (``train.install``): by
+        default all of them; a model with parts only training reads (auxiliary heads)
+        leaves those out."""
+        return meta, state

@@ -1,0 +1,1 @@
+"""Expert datasets: collection (``tocd-bench collect``) and the validated shard reader."""

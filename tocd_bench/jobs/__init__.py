@@ -1,0 +1,2 @@
+"""Jobs: one Hydra job (run, link level) from config to record, sweeps, resumable episodes,
+progress."""

@@ -1,0 +1,104 @@
+"""Driving Hydra from a Typer command: one job (``run``) or a sweep (``multirun``).
+
+We call Hydra's ``Hydra`` object directly instead of ``@hydra.main`` so that
+configuration errors reach us as exceptions (turned into one-line messages)
+instead of being printed and ``sys.exit``-ed inside Hydra. Hydra is pinned to
+1.3.*, whose private API this relies on.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from typing import Any
+
+from tocd_bench.contract import registry
+
+CONFIG_MODULE = "pkg://tocd_bench.config"
+PLUGIN_KINDS = tuple(registry.KINDS)
+
+
+def parse_overrides(overrides: Sequence[str]) -> list[Any]:
+    """Hydra's own parse of the overrides; a syntax error raises with the bad override named."""
+    from hydra.core.override_parser.overrides_parser import OverridesParser
+
+    return OverridesParser.create().parse_overrides(list(overrides))
+
+
+def _values(override: Any) -> list[Any]:
+    if override.is_sweep_override():
+        return list(override.sweep_iterator())
+    return [override.value()]
+
+
+def prepare(overrides: Sequence[str]) -> None:
+    """Load plugins (including ``plugins.paths=[...]`` folders) and check plugin choices.
+
+    Runs before Hydra composes anything, so that drop-in plugins' configs are in
+    the ConfigStore and an unknown plugin name fails with the list of choices.
+    """
+    from tocd_bench.config import schema
+
+    schema.store()
+    parsed = parse_overrides(overrides)
+    extra: list[str] = []
+    for ov in parsed:
+        if ov.key_or_group == "plugins.paths":
+            for value in _values(ov):
+                extra += [str(v) for v in (value if isinstance(value, list) else [value])]
+    registry.discover(extra)
+    for ov in parsed:
+        if ov.key_or_group in PLUGIN_KINDS and not ov.is_delete():
+            for name in _values(ov):
+                registry.get(ov.key_or_group, str(name))
+
+
+def launch(
+    task: Callable[[Any], Any],
+    overrides: Sequence[str],
+    multirun: bool,
+    config_name: str = "run",
+) -> list[Any]:
+    """Run ``task`` as one Hydra job or as a sweep; returns the jobs' return values.
+
+    Exceptions raised by a single job propagate; in a sweep the task is expected
+    to catch its own failures (record them) so that the other points still run.
+    """
+    from hydra._internal.hydra import Hydra
+    from hydra._internal.utils import create_automatic_config_search_path
+    from hydra.core.global_hydra import GlobalHydra
+    from hydra.core.utils import JobReturn, JobStatus
+
+    prepare(overrides)
+    GlobalHydra.instance().clear()
+    search_path = create_automatic_config_search_path(None, None, CONFIG_MODULE)
+    hydra = Hydra.create_main_hydra2(task_name="tocd-bench", config_search_path=search_path)
+    try:
+        if multirun:
+            batches = hydra.multirun(
+                config_name=config_name, task_function=task,
+                overrides=[*overrides, "hydra.mode=MULTIRUN"],
+            )
+            returns: list[JobReturn] = [r for batch in batches for r in batch]
+        else:
+            returns = [
+                hydra.run(
+                    config_name=config_name, task_function=task,
+                    overrides=[*overrides, "hydra.mode=RUN"],
+                )
+            ]
+        for r in returns:
+            if r.status == JobStatus.FAILED:  # re-raise quietly (JobReturn would print first)
+                raise r._return_value
+        return [r._return_value for r in returns]
+    finally:
+        GlobalHydra.instance().clear()
+
+
+def show_config(overrides: Sequence[str], config_name: str = "run") -> str:
+    """The composed job config as YAML (``tocd-bench run --cfg``)."""
+    from hydra import compose, initialize_config_module
+    from omegaconf import OmegaConf
+
+    prepare(overrides)
+    with initialize_config_module("tocd_bench.config", version_base="1.3"):
+        return OmegaConf.to_yaml(compose(config_name, list(overrides)))

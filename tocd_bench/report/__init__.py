@@ -1,0 +1,1 @@
+"""What a user reads: result records, ranked tables, figures."""

@@ -1,0 +1,1 @@
+"""``tocd-bench train``: the trainer and the checkpoint format."""
