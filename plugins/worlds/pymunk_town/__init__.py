@@ -94,7 +94,6 @@ class PymunkTownConfig(PluginConfig):
     ped_clearance: float = 12.0  # [m] no crossing starts with a vehicle this close
     goal_radius: float = 3.0  # [m] the episode ends within this distance of the route end
     train_routes: int = 1000  # route ids 0..train_routes-1 exist in training towns
-    brake_lamps: bool = False  # NPC vehicles light brake lamps when braking or standing
     render_threads: int = 1  # OpenCV threads (process-wide); 1 is fastest for small frames
     camera: CameraConfig = field(default_factory=CameraConfig)
 
