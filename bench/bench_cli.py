@@ -77,6 +77,9 @@ def main() -> None:
               f"(target < {TARGET:.1f} s; {os.cpu_count()} CPUs)")
         if env_note:
             print(f"  TOCD_PLUGIN_PATH={env_note}")
+        if os.environ.get("PYTHONDONTWRITEBYTECODE"):
+            print("  PYTHONDONTWRITEBYTECODE is set: each process compiles the checkout's modules "
+                  "from source (unset it to time what an install with __pycache__ gets)")
         baseline = None
         for label, argv in cases:
             times = _time(argv, args.repeats, cwd)

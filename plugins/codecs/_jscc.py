@@ -19,7 +19,7 @@ from __future__ import annotations
 import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, ClassVar
+from typing import TYPE_CHECKING, Any, ClassVar
 
 import numpy as np
 
@@ -33,10 +33,12 @@ from tocd_bench.contract import (
     PluginConfig,
     Trainable,
 )
-from tocd_bench.data.dataset import Dataset
 
 from ._jscc_config import JsccNetConfig
 from ._symbols import lmmse_gain, to_complex, to_real
+
+if TYPE_CHECKING:
+    from tocd_bench.data.dataset import Dataset
 
 CHECKPOINTS = Path(__file__).resolve().parent / "checkpoints"
 

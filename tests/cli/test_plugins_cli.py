@@ -91,11 +91,12 @@ def test_unknown_format_is_refused(sandbox, capsys):
     assert "yaml" in capsys.readouterr().err
 
 
-def test_listing_plugins_imports_no_torch_and_no_sionna() -> None:
+def test_listing_plugins_imports_no_torch_no_sionna_no_hydra() -> None:
     """`tocd-bench plugins` loads every built-in plugin's module: none may import torch or
-    Sionna at module level (a listing would take seconds, bench/bench_cli.py)."""
+    Sionna at module level (a listing would take seconds, bench/bench_cli.py), and
+    registering them stores no config in Hydra's ConfigStore until a job composes one."""
     code = ("import sys; from tocd_bench.cli import main; main(['plugins', '--format', 'json']);"
-            "print(sorted(m for m in ('torch', 'sionna') if m in sys.modules))")
+            "print(sorted(m for m in ('torch', 'sionna', 'hydra') if m in sys.modules))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
                          check=True).stdout.strip().splitlines()
     listed = json.loads("\n".join(out[:-1]))

@@ -211,8 +211,12 @@ class TrainRunConfig:
 
 
 def store() -> None:
+    """The schemas, and every plugin registered so far, into Hydra's ConfigStore."""
     from hydra.core.config_store import ConfigStore
 
+    from tocd_bench.contract import registry
+
+    registry.store_configs()
     ConfigStore.instance().store(name="run_schema", node=RunConfig)
     ConfigStore.instance().store(name="link_schema", node=LinkRunConfig)
     ConfigStore.instance().store(name="collect_schema", node=CollectRunConfig)

@@ -10,8 +10,9 @@ Plugins come from four places, all first-class:
 
 Registering a plugin also stores its config dataclass in Hydra's ConfigStore
 under the group named after its kind, so ``codec=jpeg codec.quality=30`` works
-with no YAML. A module that fails to import is listed as broken with its error;
-it never stops the other plugins from loading.
+with no YAML: at once where Hydra is loaded, else at :func:`store_configs` (a job calls it
+before composing), so that listing plugins does not import Hydra. A module that fails to
+import is listed as broken with its error; it never stops the other plugins from loading.
 """
 
 from __future__ import annotations
@@ -161,10 +162,23 @@ def register_agent(name: str, config: type[PluginConfig]) -> Callable[[type], ty
     return register("agent", name, config)
 
 
+_unstored: list[tuple[str, str, type[PluginConfig]]] = []  # registered before Hydra loaded
+
+
 def _store_config(kind: str, name: str, config: type[PluginConfig]) -> None:
+    _unstored.append((kind, name, config))
+    if "hydra.core.config_store" in sys.modules:
+        store_configs()
+
+
+def store_configs() -> None:
+    """Put every registered plugin's config into Hydra's ConfigStore (group = kind)."""
     from hydra.core.config_store import ConfigStore
 
-    ConfigStore.instance().store(group=kind, name=name, node=config(name=name))
+    store = ConfigStore.instance()
+    while _unstored:
+        kind, name, config = _unstored.pop(0)
+        store.store(group=kind, name=name, node=config(name=name))
 
 
 # --------------------------------------------------------------------------- discovery
@@ -265,8 +279,9 @@ def _load_folder(folder: Path) -> None:
 
 
 def _load_entry_points() -> None:
+    every = metadata.entry_points()  # one scan of the installed distributions for all kinds
     for kind in KINDS:
-        for ep in metadata.entry_points(group=f"tocd_bench.{kind}s"):
+        for ep in every.select(group=f"tocd_bench.{kind}s"):
             source = f"entry point {ep.dist.name if ep.dist else ep.value}"
             before = len(_state.plugins)
             previous, _state.source = _state.source, source

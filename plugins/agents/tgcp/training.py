@@ -3,14 +3,16 @@
 from __future__ import annotations
 
 from dataclasses import asdict
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
 from tocd_bench.contract import Trainable
-from tocd_bench.data.dataset import Dataset
 
 from .config import TgcpConfig
+
+if TYPE_CHECKING:
+    from tocd_bench.data.dataset import Dataset
 
 
 def _meta(cfg: TgcpConfig) -> dict[str, Any]:
