@@ -1,8 +1,8 @@
 """Expert dataset collection: ``tocd-bench collect [overrides]``.
 
-A labelling agent (``agent=expert``: any agent exposing ``last_plan`` with
-``action``, ``waypoints`` ``[P, 2]``, ``speeds`` ``[P]`` and ``target_speed``, and
-optionally scene facts: ``affordances`` names on the agent, values in each plan) drives
+A labelling agent (``agent=expert``: a :class:`~tocd_bench.contract.Labeller`, whose
+``last_plan`` holds ``action``, ``waypoints`` ``[P, 2]``, ``speeds`` ``[P]``,
+``target_speed`` and the scene facts its ``affordances`` name) drives
 the world's training towns (:class:`~tocd_bench.config.schema.CollectConfig`: towns,
 weathers, a range of route ids, seeds) from the privileged state, with no link and no
 delay. Perturbed episodes add steering noise to the executed command for short
@@ -11,7 +11,8 @@ the car off the lane centre and the expert's correction; the recorded label is
 always the expert's own action (``action``), the noisy command is kept beside it
 (``executed``) with the ``perturbed`` flag. With ``collect.dagger.driver`` another agent
 (a learner) drives most control windows and the labeller still labels every slot
-(:class:`~tocd_bench.config.schema.DaggerConfig`): the on-policy data of DAgger.
+(:class:`~tocd_bench.config.schema.DaggerConfig`): the on-policy data of DAgger. Each
+sees the privileged state only if its ``consumes`` declares it.
 Episodes end as in the closed loop (route completed, the score's deviation / blocked /
 timeout rules, ``collect.max_slots``).
 
