@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import abc
 import contextlib
+import math
 import os
 import signal
 import subprocess
@@ -23,10 +24,11 @@ from tocd_bench.contract import ChannelOutput, Codec, Decoded, Payload
 
 
 def check_target_ratio(value: float | None) -> None:
-    """One-line error for a non-positive ``codec.target_ratio``."""
-    if value is not None and not value > 0:
-        raise ValueError(f"codec.target_ratio must be > 0 (or null for a fixed quality), "
-                         f"got {value}")
+    """One-line error for a ``codec.target_ratio`` that is not a finite number > 0 (an
+    infinite one would search for the largest stream without end)."""
+    if value is not None and not (value > 0 and math.isfinite(value)):
+        raise ValueError(f"codec.target_ratio must be a finite number > 0 (or null for a "
+                         f"fixed quality), got {value}")
 
 
 def run_tool(cmd: list[str], timeout_s: float) -> subprocess.CompletedProcess[bytes]:

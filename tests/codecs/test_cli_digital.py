@@ -48,3 +48,21 @@ def test_jpeg_over_ofdm_records_ratio_failures_and_timing(tmp_path) -> None:
 def test_bad_digital_input_gives_one_line_error(tmp_path, capsys, overrides, message) -> None:
     err = one_line_error(capsys, ["run", *SHORT, *overrides, f"hydra.run.dir={tmp_path}"])
     assert message in err
+
+
+@pytest.mark.parametrize("command", ["run", "link"])
+def test_an_infinite_target_ratio_exits_with_one_line_instead_of_hanging(command,
+                                                                         tmp_path) -> None:
+    """Rate control searched for the largest stream under an infinite budget for ever;
+    both commands refuse it before any frame (a subprocess, so a hang fails the test)."""
+    import subprocess
+    import sys
+
+    argv = [command, "codec=jpeg", "codec.target_ratio=inf", "progress=false",
+            f"hydra.run.dir={tmp_path}"]
+    proc = subprocess.run([sys.executable, "-c", "import sys; from tocd_bench.cli import main; "
+                           f"sys.exit(main({argv!r}))"], capture_output=True, text=True,
+                          timeout=120)
+    assert proc.returncode != 0
+    err = proc.stderr.strip().splitlines()
+    assert len(err) == 1 and "codec.target_ratio must be a finite number > 0" in err[0], err

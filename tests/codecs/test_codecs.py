@@ -107,9 +107,11 @@ def test_unreachable_target_names_the_minimum(name: str, floor_at: str, frames) 
 @pytest.mark.parametrize(("name", "kw", "message"), [
     ("jpeg", {"quality": 0}, "codec.quality must be in 1..100, got 0"),
     ("jpeg", {"quality": 101}, "codec.quality must be in 1..100, got 101"),
-    ("jpeg", {"target_ratio": 0.0}, "codec.target_ratio must be > 0"),
+    ("jpeg", {"target_ratio": 0.0}, "codec.target_ratio must be a finite number > 0"),
+    ("jpeg", {"target_ratio": float("inf")}, "codec.target_ratio must be a finite number > 0"),
+    ("bpg", {"target_ratio": float("nan")}, "codec.target_ratio must be a finite number > 0"),
     ("jpeg2000", {"compression_ratio": 0.5}, "codec.compression_ratio must be in 1..1000"),
-    ("jpeg2000", {"target_ratio": -1.0}, "codec.target_ratio must be > 0"),
+    ("jpeg2000", {"target_ratio": -1.0}, "codec.target_ratio must be a finite number > 0"),
     ("bpg", {"qp": 52}, "codec.qp must be in 0..51, got 52"),
     ("bpg", {"qp": -1}, "codec.qp must be in 0..51, got -1"),
     ("bpg", {"backend": "ffmpeg"}, "unknown codec.backend 'ffmpeg'; choose from auto, bpg"),
