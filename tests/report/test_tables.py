@@ -107,6 +107,24 @@ def test_by_picks_the_grouping_and_sort_the_order(records):
         build_rows(records, sort="speed")
 
 
+def test_sort_takes_the_header_a_table_shows(records):
+    """``--sort ds`` (the DS column) orders as the default and as ``driving_score``."""
+    default = [r["codec"] for r in build_rows(records)[1]]
+    assert [r["codec"] for r in build_rows(records, sort="ds")[1]] == default
+    assert [r["codec"] for r in build_rows(records, sort="DS")[1]] == default
+    assert [r["codec"] for r in build_rows(records, sort="driving_score")[1]] == default
+
+
+def test_one_episode_has_no_interval_to_print(records):
+    """A configuration of one episode prints its mean with ``± n/a``: a t-interval needs
+    two episodes, and ``± 0.0`` would read as a certain score."""
+    lines = render_table([record("jpeg", 90, [85.0]), *records[:2]], fmt="markdown")
+    one = next(line for line in lines.splitlines() if "| 85.0" in line)
+    assert "85.0 ± n/a" in one
+    two = next(line for line in lines.splitlines() if "| 65.0" in line)
+    assert "65.0 ± " in two and "n/a" not in two
+
+
 def test_json_rows_carry_the_required_keys(records):
     rows = json.loads(render_table(records, fmt="json"))
     assert len(rows) == 4

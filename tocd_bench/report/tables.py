@@ -182,7 +182,7 @@ def _sort_key(spec: RecordKind, keys: Sequence[str], sort: str | None) -> tuple[
     if sort is None:
         return spec.primary.key + "_mean", spec.primary.higher_is_better
     for m in spec.metrics:
-        if sort in (m.key, m.key + "_mean", m.header):
+        if sort in (m.key, m.key + "_mean") or sort.lower() == m.header.lower():
             return m.key + "_mean", m.higher_is_better
     if sort in ("episodes", "jobs"):
         return sort, True
@@ -220,6 +220,8 @@ def _columns(
             mean = r.get(m.key + "_mean")
             if mean is None:
                 cells.append(_MISSING)
+            elif m.ci and r["episodes"] < 2:  # no spread to estimate from one episode
+                cells.append(f"{mean:.{m.digits}f} ± n/a")
             elif m.ci:
                 cells.append(f"{mean:.{m.digits}f} ± {r[m.key + '_ci95']:.{m.digits}f}")
             else:
