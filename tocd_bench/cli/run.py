@@ -9,7 +9,7 @@ from typing import Any
 import typer
 
 EPILOG = (
-    "Examples: tocd-bench run eval.towns=[test_town05] eval.repetitions=1 | "
+    "Examples: tocd-bench run 'eval.towns=[test_town05]' eval.repetitions=1 | "
     "tocd-bench run -m codec=raw delay.uplink=0,5,10 hydra/launcher=joblib"
 )
 
@@ -32,6 +32,7 @@ def add_hydra_command(
     ``task`` returns the Hydra task function; it is called only when the command
     runs, so heavy imports stay out of ``--help``. ``after`` runs on a sweep's records.
     """
+    from rich.markup import escape
 
     def command(
         ctx: typer.Context,
@@ -54,7 +55,7 @@ def add_hydra_command(
     app.command(
         name,
         context_settings={"allow_extra_args": True, "ignore_unknown_options": True},
-        epilog=epilog,
+        epilog=escape(epilog),  # rich markup would take [test_town05] for a style
     )(command)
 
 
