@@ -28,5 +28,6 @@ def one_line(exc: BaseException) -> str:
         line = _own_line(current)
         if line and not any(line in p for p in parts):
             parts.append(line)
-        current = current.__cause__ or current.__context__
+        current = current.__cause__ or (
+            None if current.__suppress_context__ else current.__context__)
     return ": ".join(parts)

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import json
+import subprocess
+import sys
 from pathlib import Path
 
 import numpy as np
@@ -293,3 +295,35 @@ def test_failed_run_goes_on_only_with_the_same_config(tmp_path, capsys) -> None:
     err = one_line_error(capsys, ["run", *other])
     assert "holds episodes of another job (codec.crash_at was 45, is 46)" in err
     assert "remove that folder" in err
+
+
+def test_a_run_into_a_folder_another_run_writes_is_one_line_and_touches_nothing(
+        sandbox, capsys, tmp_path) -> None:
+    """The job folder is locked while a run writes it: a second run there fails at once
+    with one line and leaves the first's files as they are."""
+    from tocd_bench.jobs.runner import LOCK, folder_lock
+
+    busy = tmp_path / "busy"
+    (busy / "record.json").parent.mkdir()
+    (busy / "record.json").write_text('{"status": "ok"}')
+    with folder_lock(busy):
+        err = one_line_error(capsys, ["run", *BASE, f"hydra.run.dir={busy}"])
+    assert f"{busy} is being written by another run (pid " in err and "Errno" not in err
+    assert sorted(p.name for p in busy.iterdir()) == [LOCK, "record.json"]
+    assert json.loads((busy / "record.json").read_text()) == {"status": "ok"}
+    assert main(["run", *BASE, f"hydra.run.dir={busy}"]) == 0  # free again: it runs
+
+
+def test_two_runs_started_at_once_write_two_folders(tmp_path) -> None:
+    """Default output folders are unique to the microsecond, so two runs started in the
+    same second both end with their own ok record."""
+    code = ("import sys; from tocd_bench.cli import main; "
+            f"sys.exit(main(['run', {SLOT!r}, 'world=slot_line', 'agent=slot_echo', "
+            "'progress=false']))")
+    procs = [subprocess.Popen([sys.executable, "-c", code], cwd=tmp_path,
+                              stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
+             for _ in range(2)]
+    assert [p.wait(timeout=300) for p in procs] == [0, 0], [p.stderr.read() for p in procs]
+    recs = records(tmp_path / "outputs")
+    assert len(recs) == 2 and {r["status"] for r in recs} == {"ok"}
+    assert len({p.parent for p in (tmp_path / "outputs").rglob("record.json")}) == 2

@@ -15,9 +15,12 @@ defaults:
 
 hydra:
   run:
-    dir: outputs/${now:%Y-%m-%d}/train-${now:%H-%M-%S}
+    dir: outputs/${now:%Y-%m-%d}/train-${now:%H-%M-%S-%f}
   sweep:
-    dir: multirun/${now:%Y-%m-%d}/train-${now:%H-%M-%S}
+    dir: multirun/${now:%Y-%m-%d}/train-${now:%H-%M-%S-%f}
     subdir: ${hydra.job.num}
   job:
     chdir: false
+  # the record holds the resolved config and overrides; Hydra's .hydra/ copy would be
+  # written before the job locks its folder (a second run would overwrite the first's)
+  output_subdir: null

@@ -68,6 +68,15 @@ def launch(
     from hydra.core.global_hydra import GlobalHydra
     from hydra.core.utils import JobReturn, JobStatus
 
+    from tocd_bench.jobs.runner import FolderBusy
+
+    def guarded(cfg: Any) -> Any:
+        # returned, not raised: Hydra would print its own line first
+        try:
+            return task(cfg)
+        except FolderBusy as exc:
+            return exc
+
     prepare(overrides)
     GlobalHydra.instance().clear()
     search_path = create_automatic_config_search_path(None, None, CONFIG_MODULE)
@@ -75,20 +84,23 @@ def launch(
     try:
         if multirun:
             batches = hydra.multirun(
-                config_name=config_name, task_function=task,
+                config_name=config_name, task_function=guarded,
                 overrides=[*overrides, "hydra.mode=MULTIRUN"],
             )
             returns: list[JobReturn] = [r for batch in batches for r in batch]
         else:
             returns = [
                 hydra.run(
-                    config_name=config_name, task_function=task,
+                    config_name=config_name, task_function=guarded,
                     overrides=[*overrides, "hydra.mode=RUN"],
                 )
             ]
         for r in returns:
             if r.status == JobStatus.FAILED:  # re-raise quietly (JobReturn would print first)
                 raise r._return_value
+        busy = [r._return_value for r in returns if isinstance(r._return_value, FolderBusy)]
+        if busy:
+            raise busy[0]
         return [r._return_value for r in returns]
     finally:
         GlobalHydra.instance().clear()

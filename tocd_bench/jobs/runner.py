@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import os
 import sys
 import threading
@@ -21,6 +23,36 @@ from tocd_bench.link import DigitalLink, LinkConfig
 from tocd_bench.loop.closed_loop import ClosedLoop
 from tocd_bench.loop.score import ScoreConfig
 from tocd_bench.report.results import git_commit, make_record, write_npz, write_record
+
+LOCK = ".job.lock"  # in a job's output folder while a run writes it
+
+
+class FolderBusy(RuntimeError):
+    """Another run is writing this job's output folder."""
+
+
+@contextlib.contextmanager
+def folder_lock(folder: Path) -> Iterator[None]:
+    """Hold ``folder``'s job lock (an exclusive ``flock`` on :data:`LOCK`, released when the
+    process ends, however it ends) or raise :class:`FolderBusy` at once, before anything in
+    the folder is written: a second run never mixes its records with the first's."""
+    folder.mkdir(parents=True, exist_ok=True)
+    with open(folder / LOCK, "a+") as lock:
+        try:
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            lock.seek(0)
+            holder = lock.read().strip() or "?"
+            raise FolderBusy(f"{folder} is being written by another run (pid {holder}): wait "
+                             "for it, or give this one another hydra.run.dir") from None
+        lock.seek(0)
+        lock.truncate()
+        lock.write(f"{os.getpid()}\n")
+        lock.flush()
+        try:
+            yield
+        finally:
+            fcntl.flock(lock, fcntl.LOCK_UN)
 
 
 def to_dataclass(cls: type, node: Any) -> Any:
@@ -119,20 +151,21 @@ def run_job(
     )
     error: str | None = None
     started = time.perf_counter()
-    try:
-        body(cfg, job)
-    except KeyboardInterrupt:
-        _write(job, cfg, hydra_cfg, "interrupted (Ctrl-C)", started)
-        raise
-    except Exception as exc:
-        error = one_line(exc)
-        if os.environ.get("TOCD_DEBUG") == "1" or os.environ.get("HYDRA_FULL_ERROR") == "1":
-            _write(job, cfg, hydra_cfg, error, started)
+    with folder_lock(job.out):
+        try:
+            body(cfg, job)
+        except KeyboardInterrupt:
+            _write(job, cfg, hydra_cfg, "interrupted (Ctrl-C)", started)
             raise
-    _write(job, cfg, hydra_cfg, error, started)
-    if error is None:
-        for action in job.on_success:
-            action()
+        except Exception as exc:
+            error = one_line(exc)
+            if os.environ.get("TOCD_DEBUG") == "1" or os.environ.get("HYDRA_FULL_ERROR") == "1":
+                _write(job, cfg, hydra_cfg, error, started)
+                raise
+        _write(job, cfg, hydra_cfg, error, started)
+        if error is None:
+            for action in job.on_success:
+                action()
     return str(job.out)
 
 
