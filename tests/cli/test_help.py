@@ -15,3 +15,13 @@ def test_help_prints_the_examples_verbatim(module, capsys) -> None:
     shown = " ".join(capsys.readouterr().out.split())
     for example in module.EPILOG.removeprefix("Examples: ").split(" | "):
         assert " ".join(example.split()) in shown, example
+
+
+def test_table_help_explains_every_count_column(capsys) -> None:
+    from tocd_bench.report.results import RECORD_KINDS
+
+    main(["table", "--help"])
+    shown = " ".join(capsys.readouterr().out.split())
+    for _, header in RECORD_KINDS["drive"].count_order:
+        assert f"({header}" in shown, header
+    assert "n/a for one episode" in shown

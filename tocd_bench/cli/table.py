@@ -11,6 +11,16 @@ import typer
 from tocd_bench.report.tables import FORMATS
 
 DEFAULT_PATHS = ("outputs", "multirun")
+HELP = (
+    "Rank configurations by mean driving score, from the records of runs and sweeps.\n\n"
+    "Columns of driving records: DS driving score (mean ± 95 % confidence half-width, n/a "
+    "for one episode); RC route completion [%]; IP infraction penalty (the product of the "
+    "infractions' factors); counts of collisions with pedestrians (ped), vehicles (veh) "
+    "and static objects (static), red lights run (red), stop signs (stop), stretches "
+    "driven outside the route's lanes (lane), route deviations of more than 30 m (dev), "
+    "episodes ended blocked (blocked: standing 60 s) or at the route timeout (timeout); "
+    "n episodes; failed jobs. A count column that is zero everywhere is left out."
+)
 
 
 def default_paths() -> list[Path]:
@@ -19,7 +29,7 @@ def default_paths() -> list[Path]:
 
 
 def register(app: typer.Typer) -> None:
-    @app.command("table")
+    @app.command("table", help=HELP)
     def table(
         paths: Annotated[
             list[Path] | None,

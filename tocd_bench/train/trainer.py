@@ -58,6 +58,11 @@ def check_config(tc: TrainConfig) -> None:
     if not tc.data:
         raise ValueError("train.data is not set: give a dataset folder from `tocd-bench "
                          "collect`, e.g. train.data=data/train")
+    for key in ("lr", "weight_decay", "min_lr_ratio", "grad_clip"):
+        if not math.isfinite(getattr(tc, key)):
+            raise ValueError(f"train.{key} must be a finite number, got {getattr(tc, key)}")
+    if tc.grad_clip < 0:
+        raise ValueError(f"train.grad_clip must be >= 0 (0: off), got {tc.grad_clip}")
     for key in ("epochs", "batch_size", "log_every", "val_every", "mix"):
         if getattr(tc, key) < 1:
             raise ValueError(f"train.{key} must be >= 1, got {getattr(tc, key)}")
