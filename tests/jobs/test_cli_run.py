@@ -327,3 +327,31 @@ def test_two_runs_started_at_once_write_two_folders(tmp_path) -> None:
     recs = records(tmp_path / "outputs")
     assert len(recs) == 2 and {r["status"] for r in recs} == {"ok"}
     assert len({p.parent for p in (tmp_path / "outputs").rglob("record.json")}) == 2
+
+
+def test_a_sweep_run_again_drives_nothing_and_prints_the_same_table(sandbox, capsys,
+                                                                     tmp_path) -> None:
+    """Jobs whose record is complete for the same config are skipped, records untouched;
+    the table is the first run's."""
+    sweep = ["run", "-m", *BASE, "delay.uplink=0,2", f"hydra.sweep.dir={tmp_path / 'sw'}"]
+    assert main(sweep) == 0
+    first = capsys.readouterr()
+    paths = sorted((tmp_path / "sw").rglob("record.json"))
+    stamps = [p.stat().st_mtime_ns for p in paths]
+    assert main(sweep) == 0
+    again = capsys.readouterr()
+    assert [p.stat().st_mtime_ns for p in sorted((tmp_path / "sw").rglob("record.json"))] \
+        == stamps
+    assert again.err.count("this job finished before; its record stands") == 2
+    assert again.out == first.out
+
+
+def test_another_config_in_a_finished_jobs_folder_is_refused(sandbox, capsys,
+                                                             tmp_path) -> None:
+    out = tmp_path / "job"
+    assert main(["run", *BASE, f"hydra.run.dir={out}"]) == 0
+    before = (out / "record.json").read_text()
+    err = one_line_error(capsys, ["run", *BASE, "delay.uplink=2", f"hydra.run.dir={out}"])
+    assert f"{out} holds the finished record of another job" in err
+    assert f"delete {out / 'record.json'}" in err
+    assert (out / "record.json").read_text() == before

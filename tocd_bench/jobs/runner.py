@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import fcntl
+import json
 import os
 import sys
 import threading
@@ -28,7 +29,8 @@ LOCK = ".job.lock"  # in a job's output folder while a run writes it
 
 
 class FolderBusy(RuntimeError):
-    """Another run is writing this job's output folder."""
+    """Another run is writing this job's output folder, or finished another job there:
+    the job stops before it writes anything."""
 
 
 @contextlib.contextmanager
@@ -122,6 +124,8 @@ class Job:
     on_success: list[Callable[[], None]] = field(default_factory=list)
     # the code that ran: read at the start, as a commit made during a long job is not it
     git_commit: str | None = None
+    # the folder already holds this job's finished record: leave it as it is
+    finished: bool = False
 
 
 def run_job(
@@ -154,6 +158,8 @@ def run_job(
     with folder_lock(job.out):
         try:
             body(cfg, job)
+        except FolderBusy:
+            raise
         except KeyboardInterrupt:
             _write(job, cfg, hydra_cfg, "interrupted (Ctrl-C)", started)
             raise
@@ -162,6 +168,8 @@ def run_job(
             if os.environ.get("TOCD_DEBUG") == "1" or os.environ.get("HYDRA_FULL_ERROR") == "1":
                 _write(job, cfg, hydra_cfg, error, started)
                 raise
+        if job.finished:
+            return str(job.out)
         _write(job, cfg, hydra_cfg, error, started)
         if error is None:
             for action in job.on_success:
@@ -218,6 +226,10 @@ def _drive(cfg: DictConfig, job: Job) -> None:
     plan = episodes_of(cfg, built["world"])
     label = f"{choices['agent']} · {choices['codec']} · {choices['channel']}"
     identity = job_identity(OmegaConf.to_container(cfg, resolve=True), job.versions["plugins"])
+    if _finished_here(job.out, identity):
+        job.finished = True
+        print(f"{job.out}: this job finished before; its record stands", file=sys.stderr)
+        return
     journal = EpisodeJournal(job.out, identity, plan, job.git_commit, default_identity(cfg))
     done, commits = journal.load()
     if done:
@@ -240,6 +252,26 @@ def _drive(cfg: DictConfig, job: Job) -> None:
                   job.progress, label)
     built["world"].close()
     job.on_success.append(journal.remove)
+
+
+def _finished_here(folder: Path, identity: dict[str, Any]) -> bool:
+    """Whether ``folder`` holds an ``ok`` record of the job ``identity`` names (a sweep run
+    again skips it); :class:`FolderBusy` for a finished record of another job, which this
+    one would replace."""
+    path = folder / "record.json"
+    try:
+        record = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return False  # none, or unreadable: the job runs and writes a new one
+    if record.get("kind") != "drive" or record.get("status") != "ok":
+        return False
+    theirs = job_identity(record.get("config") or {},
+                          (record.get("versions") or {}).get("plugins") or {})
+    if theirs == identity:
+        return True
+    raise FolderBusy(f"{folder} holds the finished record of another job (another config or "
+                     f"plugin version): give this one another hydra.run.dir, or delete {path} "
+                     "to drive it again there")
 
 
 def _in_plan_order(done: dict[int, dict[str, Any]], fresh: Iterator[dict[str, Any]],
