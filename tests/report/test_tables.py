@@ -186,6 +186,32 @@ def test_cli_table_reads_folders(tmp_path, records, capsys, monkeypatch):
     assert len(capsys.readouterr().out.strip().splitlines()) == 1 + 4
 
 
+def test_cli_table_names_the_jobs_that_did_not_finish(tmp_path, records, capsys):
+    """A sweep cannot look complete when it is not: failed and interrupted records, and a
+    stopped job's episode journal with no record, are counted under the table and listed,
+    with their reason, by --show-failed."""
+    root = tmp_path / "multirun"
+    for i, rec in enumerate(records):  # two of them failed ("boom")
+        write_record(root / str(i), rec)
+    write_record(root / "stopped", record("raw", None, [], status="failed"))
+    stopped = json.loads((root / "stopped" / "record.json").read_text())
+    stopped["error"] = "interrupted (Ctrl-C)"
+    (root / "stopped" / "record.json").write_text(json.dumps(stopped))
+    killed = root / "killed" / "partial"
+    killed.mkdir(parents=True)
+    for name in ("job.json", "00000.json", "00001.json"):
+        (killed / name).write_text("{}")
+    assert main(["table", str(root), "--format", "csv"]) == 0
+    assert capsys.readouterr().err.strip() == ("4 job(s) did not finish (tocd-bench table "
+                                               "--show-failed lists them)")
+    assert main(["table", str(root), "--format", "csv", "--show-failed"]) == 0
+    listed = capsys.readouterr().err.strip().splitlines()
+    assert sorted(line.split(":")[0] for line in listed) == ["failed", "failed", "interrupted",
+                                                              "partial"]
+    assert f"partial: {root / 'killed'}: 2 episodes kept, no record" in "\n".join(listed)
+    assert any(line.startswith(f"failed: {root / '4'}: boom") for line in listed)
+
+
 def test_cli_table_errors_are_one_line(tmp_path, capsys, monkeypatch):
     assert main(["table", str(tmp_path / "missing")]) == 2
     err = capsys.readouterr().err.strip()

@@ -60,9 +60,15 @@ def register(app: typer.Typer) -> None:
             str,
             typer.Option("--format", "-f", help=f"Output format: {', '.join(FORMATS)}"),
         ] = "rich",
+        show_failed: Annotated[
+            bool,
+            typer.Option("--show-failed",
+                         help="List the jobs that did not finish (failed, interrupted, or "
+                         "stopped with only partial/ episodes) and why."),
+        ] = False,
     ) -> None:
         """Rank configurations by mean driving score, from the records of runs and sweeps."""
-        from tocd_bench.report.results import read_records
+        from tocd_bench.report.results import read_records, unfinished
         from tocd_bench.report.tables import print_table
 
         if fmt not in FORMATS:
@@ -83,3 +89,10 @@ def register(app: typer.Typer) -> None:
             raise FileNotFoundError(f"no result records under {', '.join(map(str, paths))}")
         keys = [k.strip() for k in by.split(",") if k.strip()] if by else None
         print_table(records, by=keys, sort=sort, fmt=fmt)
+        stopped = unfinished(paths, records)
+        if show_failed:
+            for folder, state, reason in stopped:
+                print(f"{state}: {folder}: {reason}", file=sys.stderr)
+        elif stopped:
+            print(f"{len(stopped)} job(s) did not finish (tocd-bench table --show-failed "
+                  "lists them)", file=sys.stderr)

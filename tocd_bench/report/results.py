@@ -383,6 +383,29 @@ def read_records(
     return records
 
 
+def unfinished(paths: Iterable[str | os.PathLike[str]],
+               records: Sequence[dict[str, Any]]) -> list[tuple[Path, str, str]]:
+    """Jobs under ``paths`` that did not finish, as ``(folder, state, reason)``: each record
+    whose status is not ``ok`` (``interrupted`` or ``failed``, with its error), and each
+    episode journal (``partial/``, a job stopped before its record) with no record beside it.
+    """
+    out = []
+    for rec in records:
+        if rec.get("status") != "ok":
+            error = str(rec.get("error") or "")
+            state = "interrupted" if error.startswith("interrupted") else "failed"
+            out.append((Path(rec["_path"]).parent, state, error))
+    recorded = {Path(rec["_path"]).parent.resolve() for rec in records}
+    for p in map(Path, paths):
+        for job in sorted(p.rglob("partial/job.json")) if p.is_dir() else []:
+            folder = job.parent.parent
+            if folder.resolve() not in recorded:
+                kept = sum(1 for f in job.parent.glob("*.json") if f.name != job.name)
+                out.append((folder, "partial", f"{kept} episodes kept, no record: run the "
+                                               "same command again to finish it"))
+    return out
+
+
 # ------------------------------------------------------------------ statistics
 
 # Two-sided 95 % quantiles of Student's t, df = 1..30.
