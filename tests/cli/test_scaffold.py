@@ -77,7 +77,12 @@ def test_registry_creates_every_scaffold(sandbox, scaffolds):
     assert decoded.ok and decoded.image.shape == obs.image.shape
 
     symbols = np.ones(64, dtype=np.complex64)
-    assert built["channel"].transmit(symbols).symbols.shape == (64,)
+    out = built["channel"].transmit(symbols)
+    assert out.symbols.shape == (64,)
+    # the template is a fading channel, equalised: the gains vary, the noise left is N0/|h|^2
+    assert np.ptp(np.abs(out.csi)) > 0.1
+    np.testing.assert_allclose(out.noise_var, 10 ** (-2.0) / np.abs(out.csi) ** 2, rtol=1e-5)
+    assert type(built["channel"].at_snr(5.0)) is type(built["channel"])
 
     agent = built["agent"]
     agent.reset(info["route"])
