@@ -7,6 +7,7 @@ import os
 import pickle
 import sys
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -192,3 +193,23 @@ def test_entry_point_distribution_is_discovered(monkeypatch, tmp_path):
         assert sys.modules[info.module].__file__ == str(EP_DIST / "tocd_ep_fixture" / "codec.py")
         codec = registry.create("codec", OmegaConf.create({"name": "tocd_ep_codec", "level": 2}))
         assert codec.cfg.level == 2.0
+
+
+def test_a_plugin_without_a_version_is_versioned_by_its_source(tmp_path) -> None:
+    """No ``__version__``: the version is a hash of the module's source, so an edited
+    plugin is another version (a resumed job refuses its old episodes)."""
+    import hashlib
+
+    from tocd_bench.contract.base import source_version
+
+    raw = registry.create("codec", "raw")
+    module = sys.modules[type(raw).__module__]
+    assert not hasattr(module, "__version__")
+    digest = hashlib.sha256(Path(module.__file__).read_bytes()).hexdigest()[:12]
+    assert raw.version() == f"src-{digest}"
+    edited = tmp_path / "plugin.py"
+    edited.write_text("x = 1\n")
+    before = source_version(str(edited))
+    edited.write_text("x = 2\n")
+    assert source_version(str(edited)) != before and before.startswith("src-")
+    assert registry.create("agent", "tgcp").version().startswith("4+")  # its own __version__

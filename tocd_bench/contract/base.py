@@ -11,15 +11,27 @@ angles in radians, SNR in dB, channel symbols complex with unit average power.
 from __future__ import annotations
 
 import abc
+import hashlib
 import sys
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import TYPE_CHECKING, Any, ClassVar, Literal, Protocol, runtime_checkable
 
 import numpy as np
 
 if TYPE_CHECKING:
     from tocd_bench.contract.training import Trainable
+
+
+def source_version(path: str | None) -> str:
+    """``src-`` + 12 hex digits of the SHA-256 of the file at ``path`` (empty: no file)."""
+    if not path:
+        return ""
+    try:
+        return "src-" + hashlib.sha256(Path(path).read_bytes()).hexdigest()[:12]
+    except OSError:
+        return ""
 
 
 @dataclass
@@ -49,9 +61,14 @@ class Plugin(abc.ABC):  # noqa: B024 - a common base, the kinds add the abstract
         self.rng = rng
 
     def version(self) -> str:
-        """A string that changes whenever results would (recorded); default: the module's
-        ``__version__``, empty if it has none."""
-        return str(getattr(sys.modules[type(self).__module__], "__version__", ""))
+        """A string that changes whenever results would (recorded, and part of what a
+        resumed job must match); default: the module's ``__version__``, else ``src-`` and
+        the first 12 hex digits of the SHA-256 of the module's source file, so that an
+        edited plugin never resumes with episodes of its old code."""
+        module = sys.modules[type(self).__module__]
+        if hasattr(module, "__version__"):
+            return str(module.__version__)
+        return source_version(getattr(module, "__file__", None))
 
     @property
     def label(self) -> str:
