@@ -213,3 +213,22 @@ def test_a_plugin_without_a_version_is_versioned_by_its_source(tmp_path) -> None
     edited.write_text("x = 2\n")
     assert source_version(str(edited)) != before and before.startswith("src-")
     assert registry.create("agent", "tgcp").version().startswith("4+")  # its own __version__
+
+
+def test_an_unknown_name_lists_the_modules_that_did_not_load(sandbox, tmp_path) -> None:
+    """A plugin in a file with a syntax error, or in a folder that is not there, is not
+    silently missing: "unknown codec X" names each broken module (file:line, error) and
+    each missing folder of that kind."""
+    folder = tmp_path / "mine"
+    (folder / "codecs").mkdir(parents=True)
+    bad = folder / "codecs" / "tocd_fixture_syntax.py"
+    bad.write_text("from tocd_bench.contract import register_codec\n\ndef broken(:\n")
+    registry.discover([folder, tmp_path / "nowhere"])
+    with pytest.raises(registry.PluginError) as err:
+        registry.get("codec", "fancy")
+    message = str(err.value)
+    assert message.startswith("unknown codec 'fancy'") and "\n" not in message
+    assert f"{bad}:3 (SyntaxError" in message
+    assert f"{tmp_path / 'nowhere'} (NotADirectoryError" in message
+    listed = {(p.name, p.status) for p in registry.list_plugins("codec")}
+    assert ("tocd_fixture_syntax", "broken") in listed

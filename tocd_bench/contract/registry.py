@@ -59,6 +59,7 @@ class PluginInfo:
     config: type[PluginConfig] | None = None
     status: str = "ok"
     error: str = ""
+    where: str = ""  # a broken module's file:line (or a missing folder), for messages
 
     @property
     def summary(self) -> str:
@@ -194,6 +195,7 @@ def _import(module: str, source: str, kind_hint: str) -> None:
             PluginInfo(
                 kind=kind_hint, name=module.rsplit(".", 1)[-1], source=source, module=module,
                 status="broken", error=f"{type(exc).__name__}: {exc}\n{traceback.format_exc()}",
+                where=_where(exc),
             )
         )
     else:
@@ -206,6 +208,15 @@ def _import(module: str, source: str, kind_hint: str) -> None:
                 _state.empty_modules.append(module)
     finally:
         _state.source = previous
+
+
+def _where(exc: BaseException) -> str:
+    """``file:line`` of what failed in an import: the syntax error's, else the innermost
+    frame's."""
+    if isinstance(exc, SyntaxError) and exc.filename:
+        return f"{exc.filename}:{exc.lineno}"
+    frames = traceback.extract_tb(exc.__traceback__)
+    return f"{frames[-1].filename}:{frames[-1].lineno}" if frames else ""
 
 
 def _kind_of_folder(folder: str) -> str:
@@ -250,6 +261,7 @@ def _load_folder(folder: Path) -> None:
             PluginInfo(
                 kind="unknown", name=folder.name, source=source, module="", status="broken",
                 error=f"NotADirectoryError: plugin folder {folder} does not exist",
+                where=str(folder),
             )
         )
         return
@@ -361,8 +373,12 @@ def get(kind: str, name: str) -> PluginInfo:
     available = names(kind)
     close = difflib.get_close_matches(name, available, n=1)
     hint = f" (did you mean {close[0]!r}?)" if close else ""
+    # it may be in a module that failed to import, or in a folder that is not there
+    others = [f"{b.where or b.module} ({b.error.split(chr(10), 1)[0]})" for b in _state.broken
+              if b.kind in (kind, "unknown")]
+    unloaded = f"; not loaded: {'; '.join(others)}" if others else ""
     raise PluginError(
-        f"unknown {kind} {name!r}{hint}; available: {', '.join(available) or 'none'}"
+        f"unknown {kind} {name!r}{hint}; available: {', '.join(available) or 'none'}{unloaded}"
     )
 
 
