@@ -80,8 +80,6 @@ class _Beside(Agent):
     """The recorded agent, with the expert acting beside it on the privileged state (which
     the agent itself is not shown); keeps the slots in ``wanted``."""
 
-    consumes = frozenset({"image", "latent", "privileged"})
-
     def __init__(self, agent: Agent, expert: Agent, history: dict[int, tuple[Any, ...]],
                  wanted: set[int]) -> None:
         super().__init__(agent.cfg)

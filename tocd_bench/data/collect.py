@@ -31,7 +31,7 @@ from __future__ import annotations
 
 import hashlib
 import time
-from dataclasses import asdict, dataclass, replace
+from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
@@ -130,6 +130,14 @@ def episode_plan(world: World, cc: CollectConfig) -> list[dict[str, Any]]:
     return plan
 
 
+def _observed_by(agent: Agent, obs: Any, slot: int) -> EdgeObservation:
+    """What ``agent`` gets of the world's observation at ``slot`` (no link, no delay): the
+    privileged state only if its ``consumes`` declares it."""
+    return EdgeObservation(now=slot, measurements=obs.measurements, delay=Delay(),
+                           image=obs.image,
+                           privileged=obs.privileged if agent.reads_privileged else None)
+
+
 def drive_episode(
     world: World, agent: Agent, names: dict[str, str], ep: dict[str, Any],
     cc: CollectConfig, score: ScoreConfig, on_slot: Any = None, driver: Agent | None = None,
@@ -177,10 +185,8 @@ def drive_episode(
     started = time.perf_counter()
     while True:
         m = obs.measurements
-        blind = EdgeObservation(now=slot, measurements=m, delay=Delay(), image=obs.image)
-        seeing = replace(blind, privileged=obs.privileged)
         try:
-            label = agent.act(seeing if agent.reads_privileged else blind).clipped()
+            label = agent.act(_observed_by(agent, obs, slot)).clipped()
             plan = agent.last_plan
         except Exception as exc:
             raise plugin_error(names, "agent", exc) from exc
@@ -199,7 +205,7 @@ def drive_episode(
             control -= 1
             if not labeller_drives:
                 try:
-                    command = driver.act(seeing if driver.reads_privileged else blind).clipped()
+                    command = driver.act(_observed_by(driver, obs, slot)).clipped()
                 except Exception as exc:
                     raise plugin_error({"agent": names["driver"]}, "agent", exc) from exc
         noisy = window > 0 or command is not label

@@ -15,11 +15,14 @@ if TYPE_CHECKING:
     from tocd_bench.data.dataset import Dataset
 
 
+AUXILIARY = ("affordances", "affordance_source")  # the scene-fact head's net settings
+
+
 def _meta(cfg: TgcpConfig) -> dict[str, Any]:
     """What a checkpoint's weights mean: the network sizes and the label spacing; the
     auxiliary head's facts and scales only when it has one."""
     net = {k: v for k, v in asdict(cfg.net).items()
-           if cfg.net.affordances or k not in ("affordances", "affordance_source")}
+           if cfg.net.affordances or k not in AUXILIARY}
     meta: dict[str, Any] = {"net": net, "waypoint_stride": cfg.waypoint_stride,
                             "ctrl_stride": cfg.ctrl_stride}
     if cfg.net.affordances:
@@ -79,7 +82,7 @@ class TgcpTraining(Trainable):
         """What an installed checkpoint keeps: the auxiliary scene-fact head is a training
         target that nothing drives on, so its weights, facts and scales are left out."""
         net = {k: v for k, v in meta["net"].items()
-               if k not in ("affordances", "affordance_source")}
+               if k not in AUXILIARY}
         acting = {k: v for k, v in meta.items() if k != "affordance_scales"}
         return ({**acting, "net": net},
                 {k: v for k, v in state.items() if not k.startswith("affordance_head.")})
