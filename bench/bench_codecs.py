@@ -48,7 +48,7 @@ def paper_link(n_bytes: int) -> int:
 def collect_frames(n: int, town: str) -> list[np.ndarray]:
     """``n`` camera frames, every 5th slot of driven episodes, cycling the weathers."""
     world = registry.create("world", "pymunk_town")
-    _, reset, act = make_driver()
+    _, reset, act = make_driver(world)
     weathers = world.weathers()
     per_episode = -(-n // len(weathers))
     frames: list[np.ndarray] = []
@@ -80,14 +80,14 @@ def measure(label: str, codec: Codec, frames: list[np.ndarray], link=None, chann
             ) -> None:
     """Encode and decode every frame (first one untimed: warm-up); print one row."""
     calls = [0]
-    if hasattr(codec, "_encode_k"):
-        inner = codec._encode_k
+    if hasattr(codec, "encode_at"):
+        inner = codec.encode_at
 
         def counted(image, k):
             calls[0] += 1
             return inner(image, k)
 
-        codec._encode_k = counted
+        codec.encode_at = counted
     codec.decode(codec.encode(frames[0]), None)
     calls[0] = 0
     enc, dec, total, wall, psnr, ratio, quality, lost = [], [], [], [], [], [], [], 0

@@ -43,9 +43,9 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from tocd_bench.contract import Payload, PluginConfig, register_codec
+from tocd_bench.contract import Payload, PluginConfig, RateControlledCodec, register_codec
 
-from ._rate import RateControlledCodec, run_tool, stderr_tail
+from ._tools import run_tool, stderr_tail
 
 BACKENDS = ("auto", "bpg", "pillow_heif", "heif_cli")
 X265_PRESETS = ("ultrafast", "superfast", "veryfast", "faster", "fast", "medium", "slow",
@@ -131,13 +131,13 @@ class BpgCodec(RateControlledCodec):
             self._heif_cli = (enc, dec)
         return cfg.backend
 
-    def _fixed_k(self) -> int:
+    def fixed_k(self) -> int:
         return 51 - self.cfg.qp
 
-    def _quality(self, k: int) -> int:
+    def quality_of(self, k: int) -> int:
         return 51 - k
 
-    def _describe(self, k: int) -> str:
+    def describe(self, k: int) -> str:
         return f"qp {51 - k}"
 
     def encode(self, image: np.ndarray) -> Payload:
@@ -147,7 +147,7 @@ class BpgCodec(RateControlledCodec):
 
     # -- backends ------------------------------------------------------------------------
 
-    def _encode_k(self, image: np.ndarray, k: int) -> bytes:
+    def encode_at(self, image: np.ndarray, k: int) -> bytes:
         qp = 51 - k
         if self.backend == "pillow_heif":
             import pillow_heif
@@ -175,7 +175,7 @@ class BpgCodec(RateControlledCodec):
             data = dst.read_bytes()
         return data if self.backend == "bpg" else heif_to_stream(data)
 
-    def _decode_bytes(self, data: bytes, shape: tuple[int, int, int]) -> np.ndarray | None:
+    def decode_bytes(self, data: bytes, shape: tuple[int, int, int]) -> np.ndarray | None:
         if self.backend == "pillow_heif":
             import pillow_heif
 

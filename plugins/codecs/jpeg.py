@@ -7,9 +7,9 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from tocd_bench.contract import PluginConfig, register_codec
+from tocd_bench.contract import PluginConfig, RateControlledCodec, register_codec
 
-from ._rate import RateControlledCodec, quiet_opencv
+from ._tools import quiet_opencv
 
 
 @dataclass
@@ -41,19 +41,13 @@ class JpegCodec(RateControlledCodec):
             raise ValueError(f"codec.quality must be in 1..100, got {cfg.quality}")
         super().__init__(cfg)
 
-    def _fixed_k(self) -> int:
-        return self.cfg.quality
-
-    def _quality(self, k: int) -> int:
-        return k
-
-    def _encode_k(self, image: np.ndarray, k: int) -> bytes:
+    def encode_at(self, image: np.ndarray, k: int) -> bytes:
         ok, buf = cv2.imencode(".jpg", image[..., ::-1], [cv2.IMWRITE_JPEG_QUALITY, k])
         if not ok:
             raise RuntimeError(f"OpenCV failed to JPEG-encode a {image.shape} frame")
         return buf.tobytes()
 
-    def _decode_bytes(self, data: bytes, shape: tuple[int, int, int]) -> np.ndarray | None:
+    def decode_bytes(self, data: bytes, shape: tuple[int, int, int]) -> np.ndarray | None:
         with quiet_opencv():
             bgr = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
         return None if bgr is None else bgr[..., ::-1]

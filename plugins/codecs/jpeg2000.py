@@ -7,9 +7,9 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from tocd_bench.contract import PluginConfig, register_codec
+from tocd_bench.contract import PluginConfig, RateControlledCodec, register_codec
 
-from ._rate import RateControlledCodec, quiet_opencv
+from ._tools import quiet_opencv
 
 
 @dataclass
@@ -48,27 +48,27 @@ class Jpeg2000Codec(RateControlledCodec):
             )
         super().__init__(cfg)
 
-    def _fixed_k(self) -> int:
+    def fixed_k(self) -> int:
         return int(np.clip(round(1000.0 / self.cfg.compression_ratio), 1, 1000))
 
-    def _quality(self, k: int) -> float:
+    def quality_of(self, k: int) -> float:
         return 1000.0 / k
 
-    def _describe(self, k: int) -> str:
-        return f"compression_ratio {self._quality(k):g}"
+    def describe(self, k: int) -> str:
+        return f"compression_ratio {self.quality_of(k):g}"
 
-    def _start_k(self, image: np.ndarray, max_bytes: int) -> int:
+    def start_k(self, image: np.ndarray, max_bytes: int) -> int:
         # OpenJPEG aims at the requested size, so the byte budget predicts X directly
         return int(1000 * max_bytes // image.size)
 
-    def _encode_k(self, image: np.ndarray, k: int) -> bytes:
+    def encode_at(self, image: np.ndarray, k: int) -> bytes:
         ok, buf = cv2.imencode(".jp2", image[..., ::-1],
                                [cv2.IMWRITE_JPEG2000_COMPRESSION_X1000, k])
         if not ok:
             raise RuntimeError(f"OpenCV failed to JPEG2000-encode a {image.shape} frame")
         return buf.tobytes()
 
-    def _decode_bytes(self, data: bytes, shape: tuple[int, int, int]) -> np.ndarray | None:
+    def decode_bytes(self, data: bytes, shape: tuple[int, int, int]) -> np.ndarray | None:
         with quiet_opencv():
             bgr = cv2.imdecode(np.frombuffer(data, np.uint8), cv2.IMREAD_COLOR)
         return None if bgr is None else bgr[..., ::-1]

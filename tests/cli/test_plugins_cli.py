@@ -80,6 +80,28 @@ def test_entry_point_plugin_is_listed(capsys, monkeypatch, tmp_path):
     assert row["fields"] == [{"name": "level", "type": "float", "default": "0.5"}]
 
 
+def test_a_name_in_a_folder_and_an_entry_point_is_refused_by_plugins_and_run(
+        capsys, monkeypatch, tmp_path):
+    """Which of the two a job got would depend on load order: neither is used, and both
+    commands name the two definitions."""
+    folder = tmp_path / "mine"
+    folder.mkdir()
+    source = (EP_DIST / "tocd_ep_fixture" / "codec.py").read_text()
+    (folder / "tocd_my_ep_twin.py").write_text(source.replace("EpCodec", "TwinCodec"))
+    monkeypatch.chdir(tmp_path)
+    with registry_sandbox(rescan_entry_points=True):
+        monkeypatch.syspath_prepend(str(EP_DIST))
+        monkeypatch.setenv(registry.PATH_ENV, str(folder))
+        rows, _ = plugins_json(capsys, "codec")
+        row = by_name(rows)["tocd_ep_codec"]
+        twice = ("codec plugin 'tocd_ep_codec' is defined twice: in tocd_ep_fixture.codec "
+                 "(entry point tocd-ep-fixture) and in tocd_my_ep_twin (folder ")
+        assert row["status"] == "broken" and twice in row["error"]
+        assert main(["run", "codec=tocd_ep_codec", f"hydra.run.dir={tmp_path / 'job'}"]) == 2
+        assert twice in capsys.readouterr().err
+        assert not (tmp_path / "job").exists()
+
+
 def test_unknown_kind_is_one_line_error(sandbox, capsys):
     assert main(["plugins", "codecs"]) == 2
     err = capsys.readouterr().err.strip()

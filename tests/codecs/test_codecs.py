@@ -77,8 +77,8 @@ def test_target_ratio_fits_with_the_best_quality(name: str, frames) -> None:
     codec = make(name, target_ratio=PAPER_RATIO[name])
     codec.bind_link(STUB_LINK)
     calls = []
-    encode_k = codec._encode_k
-    codec._encode_k = lambda img, k: calls.append(k) or encode_k(img, k)
+    encode_k = codec.encode_at
+    codec.encode_at = lambda img, k: calls.append(k) or encode_k(img, k)
     for frame in frames:
         calls.clear()
         payload = codec.encode(frame)
@@ -86,7 +86,7 @@ def test_target_ratio_fits_with_the_best_quality(name: str, frames) -> None:
         assert payload.meta["ratio"] == STUB_LINK(len(payload.data)) / n_x
         assert payload.meta["ratio"] <= PAPER_RATIO[name]
         k = codec._last_k
-        assert payload.meta["quality"] == codec._quality(k)
+        assert payload.meta["quality"] == codec.quality_of(k)
         if k < codec.k_max:  # one step better no longer fits
             assert STUB_LINK(len(encode_k(frame, k + 1))) / n_x > PAPER_RATIO[name]
         assert codec.decode(payload, None).ok
@@ -195,3 +195,22 @@ def test_decoders_reject_wrong_shape_and_empty(frames) -> None:
             assert not codec.decode(payload, None).ok
             payload.data = b""
             assert not codec.decode(payload, None).ok
+
+
+def test_a_damaged_jpeg_decodes_marked_damaged_and_libjpeg_says_nothing(frames, capfd) -> None:
+    """libjpeg writes "Corrupt JPEG data: ..." to file descriptor 2 for a damaged stream it
+    still decodes: that goes to no terminal, and the frame says it is damaged."""
+    codec = make("jpeg")
+    clean = codec.encode(frames[0])
+    assert not codec.decode(clean, None).damaged
+    rng = np.random.default_rng(0)
+    outcomes = []
+    for _ in range(50):
+        data = bytearray(clean.data)
+        for at in rng.integers(200, len(data), 3):
+            data[at] ^= int(rng.integers(1, 256))
+        decoded = codec.decode(type(clean)(data=bytes(data), meta=clean.meta), None)
+        outcomes.append((decoded.ok, decoded.damaged))
+    assert (True, True) in outcomes  # decoded, from a stream libjpeg found corrupt
+    assert (False, True) not in outcomes  # a failed frame is failed, not damaged
+    assert capfd.readouterr().err == ""

@@ -55,13 +55,18 @@ def test_builtins_are_registered_from_the_package(sandbox):
     assert raw.status == "ok" and raw.summary
 
 
-def test_duplicate_name_from_another_class_raises(sandbox):
+def test_a_name_defined_twice_is_used_by_nobody(sandbox):
     _register_quality_codec("tocd_test_dup")
-    with pytest.raises(registry.PluginError, match="defined twice"):
 
-        @registry.register_codec("tocd_test_dup", config=QualityConfig)
-        class Other(_Passthrough):
-            pass
+    @registry.register_codec("tocd_test_dup", config=QualityConfig)
+    class Other(_Passthrough):
+        pass
+
+    with pytest.raises(registry.PluginError, match="'tocd_test_dup' is defined twice: in "
+                                                   f"{__name__} .* and in {__name__}"):
+        registry.create("codec", "tocd_test_dup")
+    (row,) = [p for p in registry.list_plugins("codec") if p.name == "tocd_test_dup"]
+    assert row.status == "broken" and "defined twice" in row.error
 
 
 def test_reimport_is_idempotent(sandbox):

@@ -51,8 +51,19 @@ def test_dagger_collection_errors_are_one_line(sandbox, capsys, tmp_path) -> Non
         (["collect.dagger.driver={checkpoint:x.pt}"], "collect.dagger.driver must name an agent"),
         ([f"collect.dagger.driver={{name:tgcp,checkpoint:'{tmp_path / 'none.pt'}'}}"],
          "none.pt not found"),
+        (["collect.dagger.driver={name:tgcp,lamda_c:0.7}"],
+         "agent 'tgcp' has no setting 'lamda_c' (did you mean 'lambda_c'?)"),
     ]
     for i, (extra, message) in enumerate(cases):
         err = one_line_error(capsys, [*base, *extra, f"collect.out={tmp_path / str(i)}",
                                       f"hydra.run.dir=job{i}"])
         assert message in err, (extra, err)
+
+
+def test_future_slots_fewer_than_every_learner_trains_on_is_refused_before_collecting(
+        sandbox, capsys, tmp_path) -> None:
+    err = one_line_error(capsys, ["collect", *COLLECT, "collect.future_slots=3",
+                                  f"collect.out={tmp_path / 'set'}", "hydra.run.dir=job"])
+    assert ("collect.future_slots=3 is fewer future actions than any learning agent trains "
+            "on (tgcp: 20); set collect.future_slots>=20") in err
+    assert not (tmp_path / "set").exists()

@@ -211,6 +211,39 @@ def test_episode_workers_leave_with_a_killed_parent(tmp_path) -> None:
             parent.kill()
 
 
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads /proc")
+def test_sweep_workers_leave_with_a_killed_sweep(tmp_path) -> None:
+    """`run -m hydra/launcher=joblib` killed outright: its workers stop with it instead of
+    driving on and writing records nobody asked for any more."""
+    import signal
+    import time
+
+    argv = ["run", "-m", *BASE, "delay.uplink=0,1", "eval.repetitions=400",
+            "hydra/launcher=joblib", "hydra.launcher.n_jobs=2", f"hydra.sweep.dir={tmp_path}"]
+    sweep = subprocess.Popen([sys.executable, "-c", "import sys; from tocd_bench.cli import "
+                              "main; sys.exit(main(sys.argv[1:]))", *argv],
+                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 90
+        while (len({p.parent for p in tmp_path.glob("*/partial/[0-9]*.json")}) < 2
+               and time.monotonic() < deadline):  # both jobs are driving
+            time.sleep(0.2)
+        workers = [p for p in _children(sweep.pid)
+                   if b"popen_loky" in Path(f"/proc/{p}/cmdline").read_bytes()]
+        assert len(workers) == 2, "the sweep did not start its 2 workers"
+        assert sweep.poll() is None, "the sweep ended before it could be killed"
+        sweep.send_signal(signal.SIGKILL)
+        sweep.wait()
+        deadline = time.monotonic() + 10
+        while any(map(_alive, workers)) and time.monotonic() < deadline:
+            time.sleep(0.2)
+        assert not any(map(_alive, workers)), "workers outlived their killed sweep"
+        assert not list(tmp_path.rglob("record.json"))
+    finally:
+        if sweep.poll() is None:
+            sweep.kill()
+
+
 def test_record_names_the_commit_the_job_started_on(tmp_path, monkeypatch) -> None:
     """A commit made while a long job runs is not the code that ran: the record keeps the
     commit read at the start."""
@@ -230,9 +263,9 @@ def _journaled(folder: Path) -> int:
 
 
 @pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="POSIX signals")
-@pytest.mark.parametrize(("stop", "workers"), [("SIGKILL", 2), ("SIGINT", 1)])
+@pytest.mark.parametrize(("stop", "workers"), [("SIGKILL", 2), ("SIGINT", 1), ("SIGTERM", 2)])
 def test_stopped_run_goes_on_where_it_stopped(tmp_path, stop, workers) -> None:
-    """A run stopped part-way (killed outright, or Ctrl-C) and started again with the same
+    """A run stopped part-way (killed outright, Ctrl-C or SIGTERM) and started again with the same
     command drives only the episodes it had not finished, and writes the record that an
     uninterrupted run writes."""
     import signal
@@ -248,7 +281,7 @@ def test_stopped_run_goes_on_where_it_stopped(tmp_path, stop, workers) -> None:
                             "signal.SIGINT, signal.default_int_handler); from tocd_bench.cli "
                             "import main; sys.exit(main(sys.argv[1:]))", *argv,
                             f"hydra.run.dir={stopped}"],
-                           stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+                           stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     try:
         deadline = time.monotonic() + 60
         while _journaled(stopped) < 10 and time.monotonic() < deadline:
@@ -261,11 +294,13 @@ def test_stopped_run_goes_on_where_it_stopped(tmp_path, stop, workers) -> None:
             job.kill()
     kept = _journaled(stopped)
     assert 10 <= kept < 100
-    if stop == "SIGINT":  # Ctrl-C: a record of what was driven, then the usual exit code
+    if stop != "SIGKILL":  # Ctrl-C, SIGTERM: a record of what was driven, how to go on
         assert code == 130
         (interim,) = records(stopped)
-        assert interim["status"] == "failed" and interim["error"] == "interrupted (Ctrl-C)"
+        how = {"SIGINT": "Ctrl-C", "SIGTERM": "SIGTERM"}[stop]
+        assert interim["status"] == "interrupted" and interim["error"] == f"interrupted ({how})"
         assert len(interim["episodes"]) >= 10
+        assert "run the same command again to go on from there" in job.stderr.read().decode()
     assert main([*argv, f"hydra.run.dir={stopped}"]) == 0
     assert main([*argv, f"hydra.run.dir={tmp_path / 'whole'}"]) == 0
     (resumed,), (whole,) = records(stopped), records(tmp_path / "whole")

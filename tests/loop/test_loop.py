@@ -16,14 +16,16 @@ from slot_world import SlotAgent, SlotWorld, SlotWorldConfig  # noqa: E402
 
 SLOTS = SlotWorldConfig().slots
 class EchoCodec(Codec):
-    """Sends the first pixel; fails every frame whose slot is listed in ``fail``."""
+    """Sends the first pixel; fails every frame whose slot is listed in ``fail``, marks
+    damaged those in ``damaged``."""
 
     payload = "bytes"
     delivers = "image"
 
-    def __init__(self, cfg: PluginConfig, fail: frozenset[int] = frozenset()) -> None:
+    def __init__(self, cfg: PluginConfig, fail: frozenset[int] = frozenset(),
+                 damaged: frozenset[int] = frozenset()) -> None:
         super().__init__(cfg)
-        self.fail = fail
+        self.fail, self.damaged = fail, damaged
 
     def encode(self, image):  # noqa: D102
         return Payload(data=bytes([int(image[0, 0, 0])]))
@@ -32,7 +34,8 @@ class EchoCodec(Codec):
         slot = payload.data[0]
         if slot in self.fail:
             return Decoded(ok=False)
-        return Decoded(image=np.full((4, 4, 3), slot, dtype=np.uint8))
+        return Decoded(image=np.full((4, 4, 3), slot, dtype=np.uint8),
+                       damaged=slot in self.damaged)
 
 
 class ImageOnlyAgent(SlotAgent):
@@ -45,13 +48,13 @@ class ImageOnlyAgent(SlotAgent):
         return Action(throttle=0.1)
 
 
-def make_loop(delay: Delay, fail=frozenset(), policy="hold", agent=None):
+def make_loop(delay: Delay, fail=frozenset(), policy="hold", agent=None, damaged=frozenset()):
     from tocd_bench_plugins.channels.ideal import IdealChannel  # the built-in pass-through
 
     cfg = PluginConfig()
     world, agent = SlotWorld(SlotWorldConfig()), agent or SlotAgent(cfg)
     loop = ClosedLoop(
-        world=world, codec=EchoCodec(cfg, fail), channel=IdealChannel(cfg), agent=agent,
+        world=world, codec=EchoCodec(cfg, fail, damaged), channel=IdealChannel(cfg), agent=agent,
         names={"world": "slot", "codec": "echo", "channel": "ideal", "agent": "slot"},
         link=DigitalLink(LinkConfig()), delay=delay, failure_policy=policy,
         score=ScoreConfig(),
@@ -87,6 +90,17 @@ def test_failed_frames_hold_last_good_and_count_staleness() -> None:
     assert by_now[7] == (4, 2)  # frames 5 and 6 failed: still using frame 4
     assert by_now[8] == (4, 3)
     assert by_now[9] == (8, 0)
+
+
+def test_damaged_frames_are_used_and_counted_in_the_record() -> None:
+    from tocd_bench.report.results import summarise
+
+    loop, world, agent = make_loop(Delay(), fail=frozenset({5}), damaged=frozenset({8, 9}))
+    row = loop.run_episode("line", 0, "clear", 0, base_seed=0)
+    assert (row["link"]["failed_frames"], row["link"]["damaged_frames"]) == (1, 2)
+    assert [stale for now, _, stale, _, _ in agent.seen if now in (8, 9)] == [0, 0]
+    counts = summarise([row, row])["link_counts"]
+    assert counts == {"frames": 2 * SLOTS, "failed_frames": 2, "damaged_frames": 4}
 
 
 def test_skip_policy_keeps_last_command() -> None:

@@ -9,7 +9,7 @@ import json
 import pytest
 
 from tocd_bench.cli import main
-from tocd_bench.report.results import make_record, write_record
+from tocd_bench.report.results import make_record, mean_ci95, write_record
 from tocd_bench.report.tables import build_rows, render_table, varying_keys
 
 
@@ -115,14 +115,22 @@ def test_sort_takes_the_header_a_table_shows(records):
     assert [r["codec"] for r in build_rows(records, sort="driving_score")[1]] == default
 
 
-def test_one_episode_has_no_interval_to_print(records):
-    """A configuration of one episode prints its mean with ``± n/a``: a t-interval needs
-    two episodes, and ``± 0.0`` would read as a certain score."""
-    lines = render_table([record("jpeg", 90, [85.0]), *records[:2]], fmt="markdown")
-    one = next(line for line in lines.splitlines() if "| 85.0" in line)
-    assert "85.0 ± n/a" in one
-    two = next(line for line in lines.splitlines() if "| 65.0" in line)
-    assert "65.0 ± " in two and "n/a" not in two
+def test_under_five_episodes_print_no_interval(records):
+    """One episode has no spread, and a t-interval from 2..4 bounded scores is wider than
+    the scale (55.8 ± 561.8): such rows print ``± n/a`` with a note saying why, and their
+    intervals are null in machine formats."""
+    few = [record("jpeg", 90, [85.0]), record("jpeg", 80, [0.0, 100.0, 67.4])]
+    many = record("jpeg", 70, [60.0, 70.0, 65.0, 62.0, 68.0])
+    text = render_table([*few, many], fmt="markdown")
+    assert "85.0 ± n/a" in text and "55.8 ± n/a" in text
+    _, half = mean_ci95([60.0, 70.0, 65.0, 62.0, 68.0])
+    assert f"65.0 ± {half:.1f}" in text
+    assert text.endswith("± n/a: under 5 episodes, too few for a 95 % interval")
+    cis = {r["codec.quality"]: r["driving_score_ci95"]
+           for r in json.loads(render_table([*few, many], fmt="json"))}
+    assert cis[90] is None and cis[80] is None and cis[70] == pytest.approx(half)
+    assert "under 5 episodes" not in render_table([many], fmt="markdown")
+    assert "under 5 episodes" in render_table([*few, many], fmt="rich")
 
 
 def test_json_rows_carry_the_required_keys(records):
@@ -141,7 +149,10 @@ def test_json_rows_carry_the_required_keys(records):
             "codec.quality",
         ):
             assert key in row
-    assert rows[0]["driving_score_ci95"] > 0
+    assert rows[0]["driving_score_ci95"] is None  # 3 episodes: too few for an interval
+    (many,) = json.loads(render_table([record("raw", None, [100.0, 90.0, 95.0, 80.0, 99.0])],
+                                      fmt="json"))
+    assert many["driving_score_ci95"] > 0
 
 
 def test_csv_parses_with_one_row_per_configuration(records):
@@ -158,8 +169,8 @@ def test_markdown_has_a_header(records):
     assert header[:4] == ["#", "codec", "codec.quality", "DS"]
     assert "failed" in header and "veh" in header and "red" not in header  # all-zero column
     assert set(lines[1]) <= set("|-: ")
-    assert len(lines) == 2 + 4
-    assert "96.7 ± " in lines[2]
+    assert len(lines) == 2 + 4 + 2  # and the note on the rows of under 5 episodes
+    assert "96.7 ± n/a" in lines[2]
 
 
 def test_latex_escapes_and_rich_renders(records):
@@ -193,10 +204,8 @@ def test_cli_table_names_the_jobs_that_did_not_finish(tmp_path, records, capsys)
     root = tmp_path / "multirun"
     for i, rec in enumerate(records):  # two of them failed ("boom")
         write_record(root / str(i), rec)
-    write_record(root / "stopped", record("raw", None, [], status="failed"))
-    stopped = json.loads((root / "stopped" / "record.json").read_text())
-    stopped["error"] = "interrupted (Ctrl-C)"
-    (root / "stopped" / "record.json").write_text(json.dumps(stopped))
+    stopped = record("raw", None, [], status="interrupted")
+    write_record(root / "stopped", {**stopped, "error": "interrupted (Ctrl-C)"})
     killed = root / "killed" / "partial"
     killed.mkdir(parents=True)
     for name in ("job.json", "00000.json", "00001.json"):

@@ -14,6 +14,8 @@ import sys
 import typer
 from typer.exceptions import TyperException
 
+from tocd_bench.errors import sigterm_interrupts
+
 from . import calibrate, collect, link, new, plugins, protocol, run, table, train
 
 app = typer.Typer(
@@ -56,7 +58,8 @@ def main(argv: list[str] | None = None) -> int:
         args.remove("--debug")
         os.environ["TOCD_DEBUG"] = "1"  # read by jobs, which may run in worker processes
     try:
-        return _main(args)
+        with sigterm_interrupts():
+            return _main(args)
     finally:
         if previous is None:
             os.environ.pop("TOCD_DEBUG", None)

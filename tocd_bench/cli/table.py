@@ -13,12 +13,12 @@ from tocd_bench.report.tables import FORMATS
 DEFAULT_PATHS = ("outputs", "multirun")
 HELP = (
     "Rank configurations by mean driving score, from the records of runs and sweeps.\n\n"
-    "Columns of driving records: DS driving score (mean ± 95 % confidence half-width, n/a "
-    "for one episode); RC route completion [%]; IP infraction penalty (the product of the "
-    "infractions' factors); counts of collisions with pedestrians (ped), vehicles (veh) "
-    "and static objects (static), red lights run (red), stop signs (stop), stretches "
-    "driven outside the route's lanes (lane), route deviations of more than 30 m (dev), "
-    "episodes ended blocked (blocked: standing 60 s) or at the route timeout (timeout); "
+    "Columns of driving records: DS driving score (mean ± 95 % confidence half-width, n/a under"
+    " 5 episodes, too few for an interval); RC route completion [%]; IP infraction penalty (the"
+    " product of the infractions' factors); counts of collisions with pedestrians (ped), "
+    "vehicles (veh) and static objects (static), red lights run (red), stop signs (stop), "
+    "stretches driven outside the route's lanes (lane), route deviations of more than 30 m "
+    "(dev), episodes ended blocked (blocked: standing 60 s) or at the route timeout (timeout); "
     "n episodes; failed jobs. A count column that is zero everywhere is left out."
 )
 

@@ -140,7 +140,8 @@ class CollectConfig:
     towns: list[str] | None = None  # default: the world's training towns
     weathers: list[str] | None = None  # default: all the world's weathers
     routes: list[int] = field(default_factory=lambda: [0, 1000])  # route ids [start, stop)
-    future_slots: int = 30  # [slots] K of the future actions recorded per slot (>= 25)
+    future_slots: int = 30  # [slots] K of the future actions recorded per slot (refused
+    # below what every learning agent trains on: PluginConfig.dataset_needs)
     seed: int = 0  # base of every episode seed
     out: str | None = None  # dataset folder; null: the job's Hydra run dir
     image_encoding: str = "png"  # frames on disk: png (lossless, ~45 KB a frame) or raw

@@ -6,6 +6,7 @@ A plugin imports from here, and from nothing else of the core it does not use::
     from tocd_bench.contract import Codec, Payload, Decoded, PluginConfig, register_codec
 
 - :mod:`.base`: the four kinds, their payloads and units;
+- :mod:`.rate_control`: :class:`RateControlledCodec`, a byte codec fitted to a bandwidth;
 - :mod:`.training`: :class:`Trainable`, what ``tocd-bench train`` fits;
 - :mod:`.registry`: ``@register_*``, discovery (built-in, folders, entry points), ``create``.
 """
@@ -33,6 +34,7 @@ from tocd_bench.contract.base import (
     VehicleSpec,
     World,
 )
+from tocd_bench.contract.rate_control import RateControlledCodec
 from tocd_bench.contract.registry import (
     register_agent,
     register_channel,
@@ -44,7 +46,7 @@ from tocd_bench.contract.training import Trainable
 __all__ = [
     "Action", "Agent", "Channel", "ChannelOutput", "Codec", "Decoded", "Delay",
     "EdgeObservation", "Event", "LabelPlan", "Labeller", "Measurements", "Observation",
-    "Payload", "Plugin", "PluginConfig", "Route", "StepInfo", "Trainable", "VehicleSpec",
-    "World", "register_agent", "register_channel", "register_codec", "register_world",
-    "registry",
+    "Payload", "Plugin", "PluginConfig", "RateControlledCodec", "Route", "StepInfo",
+    "Trainable", "VehicleSpec", "World", "register_agent", "register_channel",
+    "register_codec", "register_world", "registry",
 ]

@@ -44,6 +44,12 @@ class PluginConfig:
 
     name: str = ""
 
+    def dataset_needs(self) -> dict[str, int]:
+        """The least of each dataset length a plugin with this config trains on, by the
+        collect setting that sets it (``{"future_slots": 25}``); ``tocd-bench collect``
+        refuses a dataset too short for every learner. Empty: it needs nothing."""
+        return {}
+
 
 class Plugin(abc.ABC):  # noqa: B024 - a common base, the kinds add the abstract hooks
     """Common base: a plugin is built once per job from its config and re-seeded per episode.
@@ -342,11 +348,15 @@ class Decoded:
         Codec-specific features, when it delivers latents.
     ok : bool
         False when decoding failed (the loop's failure policy applies).
+    damaged : bool
+        True when the decoder made its output from a stream it found damaged (it warned,
+        e.g. libjpeg's "Corrupt JPEG data"): the frame is used, and counted.
     """
 
     image: np.ndarray | None = None
     latent: np.ndarray | None = None
     ok: bool = True
+    damaged: bool = False
 
 
 class Codec(Plugin):

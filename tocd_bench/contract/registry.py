@@ -18,7 +18,6 @@ import is listed as broken with its error; it never stops the other plugins from
 from __future__ import annotations
 
 import dataclasses
-import difflib
 import importlib
 import os
 import pkgutil
@@ -31,6 +30,7 @@ from pathlib import Path
 from typing import Any
 
 from tocd_bench.contract.base import Agent, Channel, Codec, Plugin, PluginConfig, World
+from tocd_bench.errors import did_you_mean
 
 KINDS: dict[str, type[Plugin]] = {
     "world": World,
@@ -91,6 +91,7 @@ class PluginInfo:
 class _State:
     plugins: dict[tuple[str, str], PluginInfo] = field(default_factory=dict)
     broken: list[PluginInfo] = field(default_factory=list)
+    clashes: dict[tuple[str, str], list[str]] = field(default_factory=dict)  # name: modules
     empty_modules: list[str] = field(default_factory=list)
     loaded_sources: set[str] = field(default_factory=set)
     source: str = "code"
@@ -129,11 +130,10 @@ def register(kind: str, name: str, config: type[PluginConfig]) -> Callable[[type
                 previous.cls.__module__,
                 previous.cls.__qualname__,
             ) == (cls.__module__, cls.__qualname__)
-            if not same:
-                raise PluginError(
-                    f"{kind} plugin {name!r} is defined twice: in {previous.module} "
-                    f"({previous.source}) and in {cls.__module__}; rename one"
-                )
+            if not same:  # neither is used: which one a job got would depend on load order
+                _state.clashes.setdefault(key, [f"{previous.module} ({previous.source})"])
+                _state.clashes[key].append(f"{cls.__module__} ({_state.source})")
+                return cls
         # a built-in imported directly (before discovery) is still a built-in
         builtin = cls.__module__.startswith(BUILTIN_PACKAGE + ".")
         _state.plugins[key] = PluginInfo(
@@ -343,7 +343,9 @@ def list_plugins(kind: str | None = None, include_broken: bool = True) -> list[P
     """Registered plugins (and broken modules), sorted by kind then name."""
     if kind is not None and kind not in KINDS:
         raise PluginError(f"unknown plugin kind {kind!r}; choose from {', '.join(KINDS)}")
-    rows = [p for p in _state.plugins.values() if kind in (None, p.kind)]
+    rows = [p if (p.kind, p.name) not in _state.clashes else dataclasses.replace(
+                p, cls=None, status="broken", error=_clash((p.kind, p.name)))
+            for p in _state.plugins.values() if kind in (None, p.kind)]
     if include_broken:
         rows += [p for p in _state.broken if kind in (None, p.kind, "unknown")]
     order = list(KINDS) + ["unknown"]
@@ -359,8 +361,16 @@ def names(kind: str) -> list[str]:
     return sorted(n for (k, n) in _state.plugins if k == kind)
 
 
+def _clash(key: tuple[str, str]) -> str:
+    return (f"{key[0]} plugin {key[1]!r} is defined twice: in "
+            f"{' and in '.join(_state.clashes[key])}; rename one")
+
+
 def get(kind: str, name: str) -> PluginInfo:
-    """The entry for ``(kind, name)``; raises :class:`PluginError` listing the choices."""
+    """The entry for ``(kind, name)``; raises :class:`PluginError` listing the choices, or
+    naming both definitions of a name defined twice (neither is used)."""
+    if (kind, name) in _state.clashes:
+        raise PluginError(_clash((kind, name)))
     info = _state.plugins.get((kind, name))
     if info is not None:
         return info
@@ -371,8 +381,7 @@ def get(kind: str, name: str) -> PluginInfo:
             f"{kind} plugin {name!r} failed to import ({last}); fix {broken[0].module}"
         )
     available = names(kind)
-    close = difflib.get_close_matches(name, available, n=1)
-    hint = f" (did you mean {close[0]!r}?)" if close else ""
+    hint = did_you_mean(name, available)
     # it may be in a module that failed to import, or in a folder that is not there
     others = [f"{b.where or b.module} ({b.error.split(chr(10), 1)[0]})" for b in _state.broken
               if b.kind in (kind, "unknown")]
@@ -380,6 +389,20 @@ def get(kind: str, name: str) -> PluginInfo:
     raise PluginError(
         f"unknown {kind} {name!r}{hint}; available: {', '.join(available) or 'none'}{unloaded}"
     )
+
+
+def check_settings(kind: str, info: PluginInfo, keys: Iterable[Any]) -> None:
+    """Refuse a key that ``info``'s config does not have (a misspelt setting is never
+    silently left at its default)."""
+    assert info.config is not None
+    known = [f.name for f in dataclasses.fields(info.config)]
+    shown = ", ".join(k for k in known if k != "name")
+    for key in keys:
+        if key not in known:
+            raise PluginError(
+                f"{kind} {info.name!r} has no setting {key!r}{did_you_mean(str(key), known)}; "
+                + (f"its settings: {shown}" if shown else "it has no settings")
+            )
 
 
 def create(kind: str, cfg: Any, **kwargs: Any) -> Plugin:
@@ -401,6 +424,7 @@ def create(kind: str, cfg: Any, **kwargs: Any) -> Plugin:
     elif isinstance(cfg, DictConfig):
         info = get(kind, cfg.name)
         assert info.config is not None
+        check_settings(kind, info, list(cfg.keys()))
         merged = OmegaConf.merge(OmegaConf.structured(info.config), cfg)
         cfg = OmegaConf.to_object(merged)
     else:

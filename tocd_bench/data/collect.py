@@ -39,7 +39,7 @@ import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
 from tocd_bench.config.schema import CollectConfig, DaggerConfig, PerturbConfig
-from tocd_bench.contract import Action, Agent, Delay, EdgeObservation, Labeller, World
+from tocd_bench.contract import Action, Agent, Delay, EdgeObservation, Labeller, World, registry
 from tocd_bench.data.dataset import IMAGE_ENCODINGS, MANIFEST, DatasetError, DatasetWriter
 from tocd_bench.jobs.progress import progress_bar
 from tocd_bench.jobs.runner import Job, build_plugins, run_job, to_dataclass
@@ -287,6 +287,22 @@ def record_episodes(
     return writer
 
 
+def check_learners(cc: CollectConfig) -> None:
+    """Refuse a dataset too short for every learning agent (at its default config) to
+    train on: it would take the whole collection to find out."""
+    needs = {}
+    for info in registry.list_plugins("agent", include_broken=False):
+        assert info.config is not None
+        need = info.config(name=info.name).dataset_needs().get("future_slots")
+        if need:
+            needs[info.name] = need
+    if needs and cc.future_slots < min(needs.values()):
+        wants = ", ".join(f"{n}: {k}" for n, k in sorted(needs.items()))
+        raise ValueError(f"collect.future_slots={cc.future_slots} is fewer future actions "
+                         f"than any learning agent trains on ({wants}); set "
+                         f"collect.future_slots>={min(needs.values())}")
+
+
 # ------------------------------------------------------------------ the job
 
 
@@ -299,6 +315,7 @@ def collect_job(cfg: DictConfig) -> str:
 def _collect(cfg: DictConfig, job: Job) -> None:
     cc = to_dataclass(CollectConfig, cfg.collect)
     check_config(cc)
+    check_learners(cc)
     score = to_dataclass(ScoreConfig, cfg.score)
     built = build_plugins(cfg, job)
     world, agent, names = built["world"], built["agent"], job.choices

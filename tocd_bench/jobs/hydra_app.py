@@ -8,6 +8,7 @@ instead of being printed and ``sys.exit``-ed inside Hydra. Hydra is pinned to
 
 from __future__ import annotations
 
+import os
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -30,13 +31,15 @@ def _values(override: Any) -> list[Any]:
     return [override.value()]
 
 
-def prepare(overrides: Sequence[str]) -> None:
-    """Load plugins (including ``plugins.paths=[...]`` folders) and check plugin choices.
+def prepare(overrides: Sequence[str], config_name: str = "run", multirun: bool = False) -> None:
+    """Load plugins (including ``plugins.paths=[...]`` folders), check plugin choices,
+    then every job's settings (:mod:`tocd_bench.jobs.overrides`).
 
     Runs before Hydra composes anything, so that drop-in plugins' configs are in
     the ConfigStore and an unknown plugin name fails with the list of choices.
     """
     from tocd_bench.config import schema
+    from tocd_bench.jobs import overrides as job_overrides
 
     schema.store()
     parsed = parse_overrides(overrides)
@@ -50,6 +53,7 @@ def prepare(overrides: Sequence[str]) -> None:
         if ov.key_or_group in PLUGIN_KINDS and not ov.is_delete():
             for name in _values(ov):
                 registry.get(ov.key_or_group, str(name))
+    job_overrides.check(overrides, config_name, multirun)
 
 
 def launch(
@@ -68,7 +72,8 @@ def launch(
     from hydra.core.global_hydra import GlobalHydra
     from hydra.core.utils import JobReturn, JobStatus
 
-    from tocd_bench.jobs.runner import FolderBusy
+    from tocd_bench.jobs import overrides as job_overrides
+    from tocd_bench.jobs.runner import SWEEP_PID_ENV, FolderBusy
 
     def guarded(cfg: Any) -> Any:
         # returned, not raised: Hydra would print its own line first
@@ -77,7 +82,9 @@ def launch(
         except FolderBusy as exc:
             return exc
 
-    prepare(overrides)
+    prepare(overrides, config_name, multirun)
+    os.environ[SWEEP_PID_ENV] = str(os.getpid())
+    hydra_overrides = job_overrides.for_hydra(overrides, multirun)
     GlobalHydra.instance().clear()
     search_path = create_automatic_config_search_path(None, None, CONFIG_MODULE)
     hydra = Hydra.create_main_hydra2(task_name="tocd-bench", config_search_path=search_path)
@@ -85,14 +92,14 @@ def launch(
         if multirun:
             batches = hydra.multirun(
                 config_name=config_name, task_function=guarded,
-                overrides=[*overrides, "hydra.mode=MULTIRUN"],
+                overrides=[*hydra_overrides, "hydra.mode=MULTIRUN"],
             )
             returns: list[JobReturn] = [r for batch in batches for r in batch]
         else:
             returns = [
                 hydra.run(
                     config_name=config_name, task_function=guarded,
-                    overrides=[*overrides, "hydra.mode=RUN"],
+                    overrides=[*hydra_overrides, "hydra.mode=RUN"],
                 )
             ]
         for r in returns:
@@ -111,6 +118,6 @@ def show_config(overrides: Sequence[str], config_name: str = "run") -> str:
     from hydra import compose, initialize_config_module
     from omegaconf import OmegaConf
 
-    prepare(overrides)
+    prepare(overrides, config_name)
     with initialize_config_module("tocd_bench.config", version_base="1.3"):
         return OmegaConf.to_yaml(compose(config_name, list(overrides)))

@@ -342,6 +342,7 @@ def _measure(
     stage_s = {"encode": 0.0, "link": 0.0, "decode": 0.0, "metrics": 0.0}
     psnrs, ssims = [], []  # per frame; NaN where nothing is shown (skip)
     ratio, lost, decode_failed, block_errors, blocks, quality = [], [], [], [], [], []
+    damaged = []  # decoded from a stream the decoder found damaged
     for seg in segments:
         held: np.ndarray | None = None  # last decoded frame of this drive
         for image in seg.images:
@@ -366,6 +367,7 @@ def _measure(
             stage_s["metrics"] += time.perf_counter() - t0
             ratio.append(sent.channel_uses / image.size)
             decode_failed.append(not ok)
+            damaged.append(ok and sent.decoded.damaged)
             lost.append(not ok or sent.block_errors > 0)
             blocks.append(sent.blocks)
             block_errors.append(sent.block_errors)
@@ -388,7 +390,8 @@ def _measure(
         "block_error_rate": int(np.sum(block_errors)) / n_blocks if n_blocks else None,
         "frame_failure_rate": float(np.mean(lost)),
         "decode_failure_rate": float(np.mean(decode_failed)),
-        "counts": {"frames": n, "lost_frames": int(np.sum(lost)), "blocks": n_blocks,
+        "counts": {"frames": n, "lost_frames": int(np.sum(lost)),
+                   "damaged_frames": int(np.sum(damaged)), "blocks": n_blocks,
                    "block_errors": int(np.sum(block_errors))},
         "wall_time_s": time.perf_counter() - started,
         "timing_ms_per_frame": {k: 1e3 * v / max(n, 1) for k, v in stage_s.items()},

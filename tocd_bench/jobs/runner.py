@@ -18,7 +18,7 @@ import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
 from tocd_bench.contract import Delay, World, registry
-from tocd_bench.errors import one_line
+from tocd_bench.errors import Interrupted, one_line, sigterm_interrupts
 from tocd_bench.jobs.journal import EpisodeJournal, job_identity
 from tocd_bench.link import DigitalLink, LinkConfig
 from tocd_bench.loop.closed_loop import ClosedLoop
@@ -136,7 +136,7 @@ def run_job(
     A failure is recorded (``status: failed`` with a one-line error, and the
     episodes finished so far) rather than raised, so the other points of a sweep
     run; the CLI reports it. With ``--debug`` it re-raises after recording. Ctrl-C
-    records the job as failed ("interrupted (Ctrl-C)") and goes on up.
+    (or SIGTERM) records the job as ``interrupted``, says how to go on, and goes on up.
     """
     from hydra.core.hydra_config import HydraConfig
     from hydra.types import RunMode
@@ -155,13 +155,17 @@ def run_job(
     )
     error: str | None = None
     started = time.perf_counter()
-    with folder_lock(job.out):
+    leave_with_the_sweep()
+    with folder_lock(job.out), sigterm_interrupts():
         try:
             body(cfg, job)
         except FolderBusy:
             raise
-        except KeyboardInterrupt:
-            _write(job, cfg, hydra_cfg, "interrupted (Ctrl-C)", started)
+        except KeyboardInterrupt as exc:
+            how = exc.how if isinstance(exc, Interrupted) else "Ctrl-C"
+            _write(job, cfg, hydra_cfg, f"interrupted ({how})", started, "interrupted")
+            print(f"interrupted: {job.out} keeps the {len(job.episodes)} episodes it finished;"
+                  " run the same command again to go on from there", file=sys.stderr)
             raise
         except Exception as exc:
             error = one_line(exc)
@@ -305,6 +309,23 @@ def _worker_init(config: dict[str, Any], parent: int) -> None:
     _WORKER.update(loop=closed_loop(cfg, built), seed=int(cfg.eval.seed))
 
 
+#: the pid of the process that launched a sweep; a job in another process (a joblib or
+#: submitit worker) leaves when that one is gone
+SWEEP_PID_ENV = "TOCD_SWEEP_PID"
+_watching: set[int] = set()
+
+
+def leave_with_the_sweep() -> None:
+    """In a sweep's worker process: exit as soon as the launching process is gone (killed
+    outright, it runs no clean-up and its workers would drive on, writing records)."""
+    launcher = int(os.environ.get(SWEEP_PID_ENV) or 0)
+    if launcher in (0, os.getpid()) or os.getppid() != launcher or launcher in _watching:
+        return
+    _watching.add(launcher)
+    threading.Thread(target=_exit_with, args=(launcher,), name="sweep-watch",
+                     daemon=True).start()
+
+
 def _exit_with(parent: int) -> None:
     while os.getppid() == parent:
         time.sleep(1.0)
@@ -332,14 +353,15 @@ def _parallel_episodes(cfg: DictConfig, plan: list[dict[str, Any]], workers: int
                 future.cancel()
 
 
-def _write(job: Job, cfg: DictConfig, hydra_cfg: Any, error: str | None, started: float) -> None:
+def _write(job: Job, cfg: DictConfig, hydra_cfg: Any, error: str | None, started: float,
+           status: str = "failed") -> None:
     """Write ``frames.npz`` (per-frame series, key ``<episode>/<name>``), then the record."""
     out, frames = job.out, job.frames
     if frames:
         out.mkdir(parents=True, exist_ok=True)
         write_npz(out / "frames.npz", frames)
     record = make_record(
-        kind=job.kind, status="failed" if error else "ok", error=error,
+        kind=job.kind, status=status if error else "ok", error=error,
         config=OmegaConf.to_container(cfg, resolve=True), choices=job.choices,
         overrides=list(hydra_cfg.overrides.task), seeds=job.seeds,
         episodes=job.episodes, versions=job.versions, git=job.git_commit,

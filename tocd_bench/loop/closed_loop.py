@@ -90,6 +90,7 @@ class EpisodeStats:
 
     frames: int = 0
     failed_frames: int = 0
+    damaged_frames: int = 0  # decoded from a stream the decoder found damaged
     blocks: int = 0
     block_errors: int = 0
     channel_uses: list[int] = field(default_factory=list)  # per frame [symbols]
@@ -213,6 +214,8 @@ class ClosedLoop:
             stats.frames += 1
             if not decoded.ok:
                 stats.failed_frames += 1
+            elif decoded.damaged:
+                stats.damaged_frames += 1
             uplink[slot + delay.eu] = Arrival(
                 decoded, obs_now.measurements, obs_now.privileged, csi, slot
             )
@@ -292,6 +295,7 @@ class ClosedLoop:
                 "frames": stats.frames,
                 "failed_frames": stats.failed_frames,
                 "frame_failure_rate": stats.failed_frames / max(stats.frames, 1),
+                "damaged_frames": stats.damaged_frames,
                 "blocks": stats.blocks,
                 "block_errors": stats.block_errors,
                 "channel_uses_per_frame": float(np.mean(stats.channel_uses)),

@@ -2,7 +2,7 @@
 
 A job writes ``record.json`` in its output folder::
 
-    {"schema": 1, "kind": "drive", "status": "ok" | "failed", "error": str | null,
+    {"schema": 1, "kind": "drive", "status": "ok" | "failed" | "interrupted", "error": str | null,
      "config": {...resolved config...}, "choices": {"world": .., "codec": .., ...},
      "overrides": [...], "versions": {...}, "git_commit": str | null, "seeds": {...},
      "episodes": [{"town", "route", "weather", "repetition", "seed", "driving_score",
@@ -222,6 +222,9 @@ def write_record(folder: str | os.PathLike[str], record: dict[str, Any]) -> Path
     return atomic_write(folder / RECORD_NAME, text.encode("utf-8"))
 
 
+STATUSES = ("ok", "failed", "interrupted")
+
+
 def make_record(
     *,
     kind: str = "drive",
@@ -240,8 +243,8 @@ def make_record(
     ``versions`` adds to (and overrides) :func:`collect_versions`, e.g. plugin versions;
     ``git`` defaults to :func:`git_commit` of the installed package.
     """
-    if status not in ("ok", "failed"):
-        raise ValueError(f"status must be 'ok' or 'failed', got {status!r}")
+    if status not in STATUSES:
+        raise ValueError(f"status must be one of {', '.join(STATUSES)}, got {status!r}")
     episodes = list(episodes)
     return {
         "schema": SCHEMA,
@@ -392,9 +395,8 @@ def unfinished(paths: Iterable[str | os.PathLike[str]],
     out = []
     for rec in records:
         if rec.get("status") != "ok":
-            error = str(rec.get("error") or "")
-            state = "interrupted" if error.startswith("interrupted") else "failed"
-            out.append((Path(rec["_path"]).parent, state, error))
+            state = "interrupted" if rec.get("status") == "interrupted" else "failed"
+            out.append((Path(rec["_path"]).parent, state, str(rec.get("error") or "")))
     recorded = {Path(rec["_path"]).parent.resolve() for rec in records}
     for p in map(Path, paths):
         for job in sorted(p.rglob("partial/job.json")) if p.is_dir() else []:
@@ -481,7 +483,8 @@ def summarise(episodes: Sequence[dict[str, Any]], kind: str = "drive") -> dict[s
 
     For ``drive``: ``driving_score_mean``, ``driving_score_ci95``,
     ``route_completion_mean``, ``infraction_penalty_mean`` (``None`` without
-    episodes), ``episodes`` (count) and ``infractions`` (counts summed per name).
+    episodes), ``episodes`` (count), ``infractions`` (counts summed per name) and
+    ``link_counts`` (frames sent, failed, decoded damaged, summed).
     For ``link``: ``psnr_mean``, ``ssim_mean``, ``ratio_mean``, ``block_error_rate_mean``,
     ``frame_failure_rate_mean``, ``decode_failure_rate_mean`` (means over the weather
     rows, each of which holds as many frames), ``episodes`` (weathers) and ``counts``
@@ -504,4 +507,8 @@ def summarise(episodes: Sequence[dict[str, Any]], kind: str = "drive") -> dict[s
             for name, count in (e.get(spec.counts) or {}).items():
                 totals[name] = totals.get(name, 0) + int(count)
         summary[spec.counts] = totals
+    links = [e["link"] for e in episodes if isinstance(e.get("link"), dict)]
+    if links:  # a driving job's frames: how many the link lost, how many came damaged
+        summary["link_counts"] = {k: sum(int(link.get(k, 0)) for link in links)
+                                  for k in ("frames", "failed_frames", "damaged_frames")}
     return summary

@@ -125,6 +125,13 @@ def group_records(
     return keys, list(groups.values())
 
 
+#: fewer episodes give no interval: a t-interval from 2 to 4 bounded, skewed scores (a
+#: crash is 0, a clean route 100) is wider than the scale (55.8 ± 561.8 from 2) and reads as
+#: a result; one episode has no spread at all
+MIN_EPISODES_FOR_CI = 5
+NO_CI_NOTE = f"± n/a: under {MIN_EPISODES_FOR_CI} episodes, too few for a 95 % interval"
+
+
 def build_rows(
     records: Sequence[dict[str, Any]],
     by: Sequence[str] | None = None,
@@ -134,7 +141,8 @@ def build_rows(
 
     Each row has ``rank``, ``kind``, the grouping keys, the summary of
     :func:`~tocd_bench.report.results.summarise` (``<metric>_mean``, ``<metric>_ci95``,
-    ``episodes``, counts), ``jobs`` and ``failed``.
+    ``episodes``, counts), ``jobs`` and ``failed``. Under :data:`MIN_EPISODES_FOR_CI`
+    episodes the intervals are ``None``.
     """
     kinds = {r.get("kind", "drive") for r in records}
     if len(kinds) != 1:
@@ -154,6 +162,9 @@ def build_rows(
                 "failed": g.failed,
             }
         )
+    for row in rows:
+        if row["episodes"] < MIN_EPISODES_FOR_CI:
+            row.update({m.key + "_ci95": None for m in spec.metrics if m.ci})
     sort_key, descending = _sort_key(spec, keys, sort)
 
     def order(row: dict[str, Any]) -> tuple[bool, Any]:
@@ -220,7 +231,7 @@ def _columns(
             mean = r.get(m.key + "_mean")
             if mean is None:
                 cells.append(_MISSING)
-            elif m.ci and r["episodes"] < 2:  # no spread to estimate from one episode
+            elif m.ci and r.get(m.key + "_ci95") is None:
                 cells.append(f"{mean:.{m.digits}f} ± n/a")
             elif m.ci:
                 cells.append(f"{mean:.{m.digits}f} ± {r[m.key + '_ci95']:.{m.digits}f}")
@@ -286,7 +297,9 @@ def render_table(
         elif fmt == "csv":
             parts.append(_csv(spec, keys, rows))
         elif fmt == "markdown":
-            parts.append(_markdown(_columns(spec, keys, rows)))
+            cols = _columns(spec, keys, rows)
+            note = _note(cols)
+            parts.append(_markdown(cols) + (f"\n\n{note}" if note else ""))
         elif fmt == "latex":
             parts.append(_latex(_columns(spec, keys, rows)))
         else:
@@ -321,12 +334,18 @@ def _rich_table(cols: Sequence[_Column], kind: str, records: Sequence[dict[str, 
     from rich.table import Table
 
     title = f"{kind}: {len(records)} jobs, ranked by {_spec(kind).primary.header}"
-    table = Table(title=title, title_justify="left")
+    table = Table(title=title, title_justify="left", caption=_note(cols),
+                  caption_justify="left")
     for c in cols:
         table.add_column(c.title, justify="right" if c.numeric else "left")
     for i in range(len(cols[0].cells)):
         table.add_row(*(c.cells[i] for c in cols))
     return table
+
+
+def _note(cols: Sequence[_Column]) -> str | None:
+    """The footnote that a table with ``± n/a`` cells needs."""
+    return NO_CI_NOTE if any(c.endswith("± n/a") for col in cols for c in col.cells) else None
 
 
 def _rich_text(table: Any, width: int | None) -> str:

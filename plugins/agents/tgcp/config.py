@@ -149,3 +149,6 @@ class TgcpConfig(PluginConfig):
     affordance_scales: dict[str, float] = field(default_factory=lambda: {
         "light_distance": 50.0, "light_stop": 1.0, "lead_gap": 50.0, "lead_speed": 10.0,
         "ped_gap": 50.0, "yield_gap": 50.0, "ped_road": 50.0})
+
+    def dataset_needs(self) -> dict[str, int]:
+        return {"future_slots": self.net.n_future_ctrl * self.ctrl_stride}

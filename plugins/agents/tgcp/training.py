@@ -100,10 +100,10 @@ class TgcpTraining(Trainable):
             raise ValueError(f"dataset {dataset.folder} plans {plan} slots, fewer than "
                              f"n_waypoints * waypoint_stride = "
                              f"{net.n_waypoints * cfg.waypoint_stride}")
-        if net.n_future_ctrl * cfg.ctrl_stride > future:
+        if cfg.dataset_needs()["future_slots"] > future:
             raise ValueError(f"dataset {dataset.folder} records {future} future actions, "
                              f"fewer than n_future_ctrl * ctrl_stride = "
-                             f"{net.n_future_ctrl * cfg.ctrl_stride}")
+                             f"{cfg.dataset_needs()['future_slots']}")
         if net.affordances:
             missing = [a for a in net.affordances if a not in dataset.affordances]
             if missing:

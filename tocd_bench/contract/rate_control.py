@@ -1,10 +1,21 @@
-"""Shared machinery of the image codecs: rate control to a bandwidth ratio, and tool calls.
+"""Rate control of a byte codec: a fixed quality, or each frame fitted to a bandwidth ratio.
 
-Rate control follows the paper's bandwidth compression ratio l_z / l_x: l_z is the number
-of complex channel symbols the link spends on the stream (after FEC and modulation, as
-told by :meth:`Codec.bind_link`) and l_x = H * W * 3. A codec exposes one integer knob
-``k`` in ``[k_min, k_max]`` whose stream grows with ``k`` (JPEG quality, OpenJPEG's
-X1000 rate, 51 - QP); per frame the search returns the largest ``k`` whose stream fits.
+The bandwidth compression ratio is the paper's l_z / l_x: l_z is the number of complex
+channel symbols the link spends on the stream (after FEC and modulation, as told by
+:meth:`Codec.bind_link`) and l_x = H * W * 3. A codec exposes one integer knob ``k`` in
+``[k_min, k_max]`` whose stream grows with ``k`` (JPEG quality, OpenJPEG's X1000 rate,
+51 - QP); per frame the search returns the largest ``k`` whose stream fits. Comparing
+codecs at one bandwidth is then ``codec=a,b codec.target_ratio=0.05``.
+
+A new byte codec subclasses :class:`RateControlledCodec`, gives its config a
+``target_ratio: float | None = None`` field, and writes two methods::
+
+    @register_codec("webp", config=WebpConfig)
+    class WebpCodec(RateControlledCodec):
+        k_min, k_max = 1, 100  # cfg.quality is the knob
+
+        def encode_at(self, image, k): ...  # bytes of [H, W, 3] RGB at knob k
+        def decode_bytes(self, data, shape): ...  # [H, W, 3] RGB, or None
 """
 
 from __future__ import annotations
@@ -13,14 +24,14 @@ import abc
 import contextlib
 import math
 import os
-import signal
-import subprocess
+import sys
+import tempfile
 from collections.abc import Iterator
-from typing import Any, ClassVar
+from typing import IO, Any, ClassVar
 
 import numpy as np
 
-from tocd_bench.contract import ChannelOutput, Codec, Decoded, Payload
+from tocd_bench.contract.base import ChannelOutput, Codec, Decoded, Payload
 
 
 def check_target_ratio(value: float | None) -> None:
@@ -31,62 +42,18 @@ def check_target_ratio(value: float | None) -> None:
                          f"fixed quality), got {value}")
 
 
-def run_tool(cmd: list[str], timeout_s: float) -> subprocess.CompletedProcess[bytes]:
-    """Run an external codec binary: no shell, bounded time, output captured.
-
-    The tool runs in its own session, so a timeout kills it with anything it spawned
-    (a wrapper script's children would otherwise keep the pipes open).
-
-    Raises
-    ------
-    RuntimeError
-        One line naming the binary when it times out or cannot be started.
-    """
-    try:
-        proc = subprocess.Popen(cmd, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE,
-                                stderr=subprocess.PIPE, start_new_session=True)
-    except OSError as exc:
-        raise RuntimeError(f"cannot run {cmd[0]}: {exc.strerror}") from None
-    try:
-        out, err = proc.communicate(timeout=timeout_s)
-    except subprocess.TimeoutExpired:
-        with contextlib.suppress(ProcessLookupError):
-            os.killpg(proc.pid, signal.SIGKILL)
-        proc.communicate()
-        raise RuntimeError(f"{cmd[0]} timed out after {timeout_s:g} s (codec.timeout_s)") from None
-    return subprocess.CompletedProcess(cmd, proc.returncode, out, err)
-
-
-@contextlib.contextmanager
-def quiet_opencv() -> Iterator[None]:
-    """Silence OpenCV's own log while decoding: a damaged stream is expected here, and
-    OpenJPEG would print two error lines per failed frame. (libjpeg's "Corrupt JPEG
-    data" warnings bypass OpenCV's log and still reach stderr.)"""
-    import cv2
-
-    level = cv2.utils.logging.getLogLevel()
-    cv2.utils.logging.setLogLevel(cv2.utils.logging.LOG_LEVEL_SILENT)
-    try:
-        yield
-    finally:
-        cv2.utils.logging.setLogLevel(level)
-
-
-def stderr_tail(proc: subprocess.CompletedProcess[bytes]) -> str:
-    """Last line of a tool's diagnostics, for a one-line error."""
-    lines = (proc.stderr or proc.stdout or b"").decode(errors="replace").strip().splitlines()
-    return lines[-1] if lines else f"exit status {proc.returncode}"
-
-
 class RateControlledCodec(Codec):
     """A byte codec with a fixed quality or a per-frame fit to ``cfg.target_ratio``.
 
-    Subclasses implement :meth:`_encode_k` and :meth:`_decode_bytes` and say how the
-    integer knob maps to their config (:meth:`_fixed_k`, :meth:`_quality`).
+    Subclasses set ``k_min``, ``k_max`` and implement :meth:`encode_at` and
+    :meth:`decode_bytes`; a knob other than ``cfg.quality`` maps through :meth:`fixed_k`
+    and :meth:`quality_of`. The config needs a ``target_ratio`` field (null: fixed quality).
 
     ``Payload.meta`` carries ``shape`` (signalled losslessly, as an image header would),
     ``quality`` (the knob in its config unit) and, once a link is bound, ``ratio``
-    (achieved l_z / l_x).
+    (achieved l_z / l_x). What the decoder library prints while decoding (libjpeg's
+    "Corrupt JPEG data: premature end of data segment") is kept off the terminal; a frame
+    decoded with such warnings is ``Decoded.damaged``, which the loop counts.
     """
 
     payload = "bytes"
@@ -96,9 +63,13 @@ class RateControlledCodec(Codec):
 
     def __init__(self, cfg: Any) -> None:
         super().__init__(cfg)
+        if not hasattr(cfg, "target_ratio"):
+            raise TypeError(f"{type(cfg).__name__} needs a field `target_ratio: float | None "
+                            "= None` to be rate controlled")
         check_target_ratio(cfg.target_ratio)
         self._last_k: int | None = None
         self._byte_cap: dict[int, int] = {}
+        self._warnings: IO[bytes] | None = None
 
     def bind_link(self, symbols_for: Any) -> None:
         super().bind_link(symbols_for)
@@ -107,39 +78,40 @@ class RateControlledCodec(Codec):
     # -- hooks ---------------------------------------------------------------------------
 
     @abc.abstractmethod
-    def _encode_k(self, image: np.ndarray, k: int) -> bytes:
-        """Encode ``[H, W, 3]`` uint8 RGB at knob ``k``."""
+    def encode_at(self, image: np.ndarray, k: int) -> bytes:
+        """The stream of ``[H, W, 3]`` uint8 RGB at knob ``k`` (it grows with ``k``)."""
 
     @abc.abstractmethod
-    def _decode_bytes(self, data: bytes, shape: tuple[int, int, int]) -> np.ndarray | None:
-        """Decoded ``[H, W, 3]`` uint8 RGB, or None when the decoder gives up."""
+    def decode_bytes(self, data: bytes, shape: tuple[int, int, int]) -> np.ndarray | None:
+        """Decoded ``[H, W, 3]`` uint8 RGB, or None when the decoder gives up; it may
+        raise on a damaged stream (a failed frame)."""
 
-    @abc.abstractmethod
-    def _fixed_k(self) -> int:
-        """The knob of the configured fixed quality."""
+    def fixed_k(self) -> int:
+        """The knob of the configured fixed quality (default: ``cfg.quality``)."""
+        return int(self.cfg.quality)
 
-    @abc.abstractmethod
-    def _quality(self, k: int) -> float:
+    def quality_of(self, k: int) -> float:
         """Knob ``k`` in the unit of the codec's quality key (reported in meta)."""
+        return k
 
-    def _describe(self, k: int) -> str:
+    def describe(self, k: int) -> str:
         """``k`` as the config would say it, e.g. ``quality 1``."""
-        return f"quality {self._quality(k):g}"
+        return f"quality {self.quality_of(k):g}"
 
-    def _start_k(self, image: np.ndarray, max_bytes: int) -> int:
+    def start_k(self, image: np.ndarray, max_bytes: int) -> int:
         """First knob tried when no frame has been fitted yet."""
-        return self._fixed_k()
+        return self.fixed_k()
 
     # -- codec ---------------------------------------------------------------------------
 
     def encode(self, image: np.ndarray) -> Payload:
         image = np.ascontiguousarray(image, dtype=np.uint8)
         if self.cfg.target_ratio is None:
-            k = self._fixed_k()
-            data = self._encode_k(image, k)
+            k = self.fixed_k()
+            data = self.encode_at(image, k)
         else:
             k, data = self._fit(image)
-        meta: dict[str, Any] = {"shape": tuple(image.shape), "quality": self._quality(k)}
+        meta: dict[str, Any] = {"shape": tuple(image.shape), "quality": self.quality_of(k)}
         if self.symbols_for is not None:
             meta["ratio"] = self.symbols_for(len(data)) / image.size
         return Payload(data=data, meta=meta)
@@ -149,12 +121,38 @@ class RateControlledCodec(Codec):
         if payload.data is None or len(shape) != 3 or not payload.data:
             return Decoded(ok=False)
         try:
-            image = self._decode_bytes(bytes(payload.data), shape)  # type: ignore[arg-type]
+            with self._decoder_warnings() as warned:
+                image = self.decode_bytes(bytes(payload.data), shape)  # type: ignore[arg-type]
         except Exception:  # noqa: BLE001 - any decoder error on a damaged stream is a failure
             return Decoded(ok=False)
         if image is None or image.shape != shape:
             return Decoded(ok=False)
-        return Decoded(image=np.ascontiguousarray(image, dtype=np.uint8))
+        return Decoded(image=np.ascontiguousarray(image, dtype=np.uint8), damaged=warned[0])
+
+    @contextlib.contextmanager
+    def _decoder_warnings(self) -> Iterator[list[bool]]:
+        """Within: file descriptor 2 goes to a scratch file (C libraries write there, not to
+        ``sys.stderr``); yields ``[whether anything was written]``, set on exit."""
+        warned = [False]
+        try:
+            saved = os.dup(2)
+        except OSError:  # no stderr to take over
+            yield warned
+            return
+        if self._warnings is None:
+            self._warnings = tempfile.TemporaryFile()  # noqa: SIM115 - kept for every decode
+        scratch = self._warnings
+        scratch.seek(0)
+        scratch.truncate()
+        sys.stderr.flush()
+        os.dup2(scratch.fileno(), 2)
+        try:
+            yield warned
+        finally:
+            sys.stderr.flush()
+            os.dup2(saved, 2)
+            os.close(saved)
+            warned[0] = os.fstat(scratch.fileno()).st_size > 0
 
     # -- rate control --------------------------------------------------------------------
 
@@ -187,10 +185,10 @@ class RateControlledCodec(Codec):
 
         def fits(k: int) -> bool:
             if k not in streams:
-                streams[k] = self._encode_k(image, k)
+                streams[k] = self.encode_at(image, k)
             return len(streams[k]) <= max_bytes
 
-        k = self._last_k if self._last_k is not None else self._start_k(image, max_bytes)
+        k = self._last_k if self._last_k is not None else self.start_k(image, max_bytes)
         k = int(np.clip(k, self.k_min, self.k_max))
         step = 1
         if fits(k):
@@ -219,10 +217,10 @@ class RateControlledCodec(Codec):
 
     def _raise_unreachable(self, image: np.ndarray) -> None:
         assert self.symbols_for is not None
-        smallest = self._encode_k(image, self.k_min)
+        smallest = self.encode_at(image, self.k_min)
         floor = self.symbols_for(len(smallest)) / image.size
         raise ValueError(
             f"codec.target_ratio={self.cfg.target_ratio:g} is below what "
             f"{self.cfg.name or type(self).__name__} can reach for this image "
-            f"(minimum ~{floor:.3f} at {self._describe(self.k_min)})"
+            f"(minimum ~{floor:.3f} at {self.describe(self.k_min)})"
         )
