@@ -24,4 +24,4 @@ def test_table_help_explains_every_count_column(capsys) -> None:
     shown = " ".join(capsys.readouterr().out.split())
     for _, header in RECORD_KINDS["drive"].count_order:
         assert f"({header}" in shown, header
-    assert "n/a for one episode" in shown
+    assert "n/a under 5 episodes" in shown

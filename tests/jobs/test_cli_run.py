@@ -177,29 +177,23 @@ def _alive(pid: int) -> bool:
         return False
 
 
-@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads /proc")
-def test_episode_workers_leave_with_a_killed_parent(tmp_path) -> None:
-    """A `tocd-bench run` killed outright (no clean-up runs) takes its eval.workers with it
-    instead of leaving them idle as orphans."""
+def _workers_leave_a_killed_parent(argv: list[str], ready) -> None:
+    """Start ``tocd-bench ARGV``, wait until ``ready(pid)`` returns its worker pids, kill it
+    outright (no clean-up runs) and check that its workers are gone within 10 s."""
     import signal
-    import subprocess
-    import sys
     import time
 
-    argv = ["run", *BASE, "eval.repetitions=400", "eval.workers=2",
-            f"hydra.run.dir={tmp_path}"]
     parent = subprocess.Popen([sys.executable, "-c", "import sys; from tocd_bench.cli import "
                                "main; sys.exit(main(sys.argv[1:]))", *argv],
                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     try:
-        deadline = time.monotonic() + 60
+        deadline = time.monotonic() + 90
         workers: list[int] = []
         while len(workers) < 2 and time.monotonic() < deadline:
             time.sleep(0.2)
-            workers = [p for p in _children(parent.pid)
-                       if b"spawn_main" in Path(f"/proc/{p}/cmdline").read_bytes()]
-        assert len(workers) == 2, "the run did not start its 2 workers"
-        assert parent.poll() is None, "the run ended before it could be killed"
+            workers = ready(parent.pid)
+        assert len(workers) == 2, "the command did not start its 2 workers"
+        assert parent.poll() is None, "the command ended before it could be killed"
         parent.send_signal(signal.SIGKILL)
         parent.wait()
         deadline = time.monotonic() + 10
@@ -211,37 +205,32 @@ def test_episode_workers_leave_with_a_killed_parent(tmp_path) -> None:
             parent.kill()
 
 
+def _children_running(pid: int, marker: bytes) -> list[int]:
+    return [p for p in _children(pid) if marker in Path(f"/proc/{p}/cmdline").read_bytes()]
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads /proc")
+def test_episode_workers_leave_with_a_killed_parent(tmp_path) -> None:
+    """A killed `tocd-bench run` takes its eval.workers with it instead of leaving them idle
+    as orphans."""
+    _workers_leave_a_killed_parent(
+        ["run", *BASE, "eval.repetitions=400", "eval.workers=2", f"hydra.run.dir={tmp_path}"],
+        lambda pid: _children_running(pid, b"spawn_main"))
+
+
 @pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="reads /proc")
 def test_sweep_workers_leave_with_a_killed_sweep(tmp_path) -> None:
-    """`run -m hydra/launcher=joblib` killed outright: its workers stop with it instead of
-    driving on and writing records nobody asked for any more."""
-    import signal
-    import time
+    """A killed `run -m hydra/launcher=joblib`: its workers stop with it instead of driving
+    on and writing records nobody asked for any more."""
+    def driving(pid: int) -> list[int]:  # both jobs have finished an episode
+        jobs = {p.parent for p in tmp_path.glob("*/partial/[0-9]*.json")}
+        return _children_running(pid, b"popen_loky") if len(jobs) == 2 else []
 
-    argv = ["run", "-m", *BASE, "delay.uplink=0,1", "eval.repetitions=400",
-            "hydra/launcher=joblib", "hydra.launcher.n_jobs=2", f"hydra.sweep.dir={tmp_path}"]
-    sweep = subprocess.Popen([sys.executable, "-c", "import sys; from tocd_bench.cli import "
-                              "main; sys.exit(main(sys.argv[1:]))", *argv],
-                             stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    try:
-        deadline = time.monotonic() + 90
-        while (len({p.parent for p in tmp_path.glob("*/partial/[0-9]*.json")}) < 2
-               and time.monotonic() < deadline):  # both jobs are driving
-            time.sleep(0.2)
-        workers = [p for p in _children(sweep.pid)
-                   if b"popen_loky" in Path(f"/proc/{p}/cmdline").read_bytes()]
-        assert len(workers) == 2, "the sweep did not start its 2 workers"
-        assert sweep.poll() is None, "the sweep ended before it could be killed"
-        sweep.send_signal(signal.SIGKILL)
-        sweep.wait()
-        deadline = time.monotonic() + 10
-        while any(map(_alive, workers)) and time.monotonic() < deadline:
-            time.sleep(0.2)
-        assert not any(map(_alive, workers)), "workers outlived their killed sweep"
-        assert not list(tmp_path.rglob("record.json"))
-    finally:
-        if sweep.poll() is None:
-            sweep.kill()
+    _workers_leave_a_killed_parent(
+        ["run", "-m", *BASE, "delay.uplink=0,1", "eval.repetitions=400",
+         "hydra/launcher=joblib", "hydra.launcher.n_jobs=2", f"hydra.sweep.dir={tmp_path}"],
+        driving)
+    assert not list(tmp_path.rglob("record.json"))
 
 
 def test_record_names_the_commit_the_job_started_on(tmp_path, monkeypatch) -> None:
