@@ -163,6 +163,8 @@ def main() -> None:
     registry.discover()
     frames = collect_frames(args.frames, args.town)
     console = Console()
+    if not console.is_terminal:  # a pipe or a log: room for every column
+        console.width = 120
     results = []
     with Progress(console=console) as progress:
         for name in args.codecs.split(","):
