@@ -19,6 +19,9 @@ def test_protocol_lists_the_worlds_towns_routes_weathers_and_the_default(capsys)
     assert main(["protocol"]) == 0
     text = capsys.readouterr().out
     assert "test_town05: routes 0, 1, 2, 3" in text and "= 192 episodes" in text
+    paper = info["paper"]  # the eval=paper sections, 4 weathers x 3 repetitions each
+    assert paper["episodes"] == paper["sections"] * 12 and paper["totals"]["length_m"] >= 600
+    assert f"eval=paper (tocd-bench select-sections): {paper['sections']} sections" in text
 
 
 def test_an_unknown_world_is_a_one_line_error(capsys) -> None:

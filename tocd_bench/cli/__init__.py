@@ -16,7 +16,18 @@ from typer.exceptions import TyperException
 
 from tocd_bench.errors import sigterm_interrupts
 
-from . import calibrate, collect, link, new, plugins, protocol, run, table, train
+from . import (
+    calibrate,
+    collect,
+    link,
+    new,
+    plugins,
+    protocol,
+    run,
+    select_sections,
+    table,
+    train,
+)
 
 app = typer.Typer(
     name="tocd-bench",
@@ -26,7 +37,8 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
 )
 
-for module in (run, link, collect, train, table, plugins, protocol, new, calibrate):
+for module in (run, link, collect, train, table, plugins, protocol, select_sections, new,
+               calibrate):
     module.register(app)
 
 

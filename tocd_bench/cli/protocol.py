@@ -17,7 +17,8 @@ def describe(world_name: str) -> dict[str, Any]:
     dict
         ``world``, ``tau`` [s], ``towns`` (``{split: {town: [route ids]}}``; a training town
         lists its route count as ``routes: N``), ``weathers`` and ``default`` (the towns,
-        routes per town, weathers, repetitions and episodes of ``tocd-bench run``).
+        routes per town, weathers, repetitions and episodes of ``tocd-bench run``), and
+        ``paper``: the sections of ``eval=paper``, when that preset is this world's.
     """
     from tocd_bench.config.schema import EvalConfig
     from tocd_bench.contract import registry
@@ -29,9 +30,26 @@ def describe(world_name: str) -> dict[str, Any]:
     weathers = world.weathers()
     reps = EvalConfig().repetitions
     episodes = sum(len(r) for r in towns["test"].values()) * len(weathers) * reps
-    return {"world": world_name, "tau": world.tau, "towns": towns, "weathers": weathers,
+    info = {"world": world_name, "tau": world.tau, "towns": towns, "weathers": weathers,
             "default": {"towns": list(towns["test"]), "weathers": weathers,
                         "repetitions": reps, "episodes": episodes}}
+    paper = _paper_preset()
+    if paper is not None and paper["selection"]["reference"]["world"]["name"] == world_name:
+        info["paper"] = {"sections": len(paper["sections"]),
+                         "totals": paper["selection"]["totals"],
+                         "towns": paper["selection"]["towns"],
+                         "episodes": len(paper["sections"]) * len(paper["weathers"])
+                         * paper["repetitions"]}
+    return info
+
+
+def _paper_preset() -> dict[str, Any] | None:
+    import yaml
+
+    from tocd_bench.cli.select_sections import default_out
+
+    path = default_out()
+    return yaml.safe_load(path.read_text()) if path.is_file() else None
 
 
 def register(app: typer.Typer) -> None:
@@ -62,3 +80,9 @@ def register(app: typer.Typer) -> None:
         console.print(f"default protocol (tocd-bench run): the {len(d['towns'])} test towns x "
                       f"their routes x {len(d['weathers'])} weathers x {d['repetitions']} "
                       f"repetitions = {d['episodes']} episodes")
+        p = info.get("paper")
+        if p:
+            t = p["totals"]
+            console.print(f"eval=paper (tocd-bench select-sections): {p['sections']} sections "
+                          f"of {', '.join(p['towns'])}, {t['length_m']:g} m, {t['turns']} "
+                          f"turns, {t['lights']} lights = {p['episodes']} episodes")

@@ -7,6 +7,7 @@ defaults:
   - codec: raw
   - channel: ideal
   - agent: expert
+  - eval: default
   - _self_
   - override hydra/job_logging: disabled
   - override hydra/hydra_logging: disabled

@@ -20,15 +20,32 @@ from tocd_bench.loop.score import ScoreConfig
 
 
 @dataclass
+class SectionConfig:
+    """A section of a fixed route, driven as a route of its own (its own start and end)."""
+
+    town: str = ""
+    route: int = 0
+    start: float = 0.0  # [m] along the route
+    end: float = 0.0  # [m] along the route
+
+
+@dataclass
 class EvalConfig:
-    """Evaluation protocol; ``None`` means the world's own default."""
+    """Evaluation protocol; ``None`` means the world's own default.
+
+    ``sections`` replaces towns and routes: each section is driven in every weather,
+    ``repetitions`` times (``eval=paper``: the sections ``tocd-bench select-sections``
+    chose, and how it chose them in ``selection``).
+    """
 
     towns: list[str] | None = None  # default: the world's test towns
     routes: list[int] | None = None  # default: each town's fixed evaluation routes
+    sections: list[SectionConfig] | None = None  # drive these instead of whole routes
     weathers: list[str] | None = None  # default: all the world's weathers
     repetitions: int = 3
     seed: int = 0  # base of every episode seed
     workers: int = 1  # episodes driven in parallel processes (same record as 1)
+    selection: Any = None  # how the sections were chosen (select-sections writes it)
 
 
 @dataclass

@@ -220,10 +220,14 @@ class Route:
         ``[N, 2]`` float64 route points [m], spaced about 1 m apart.
     commands : numpy.ndarray
         ``[N]`` int8 navigation command at each point (see :class:`Measurements`).
+    stop_lines : numpy.ndarray
+        ``[L]`` float64 arc lengths [m] of the traffic-light stop lines the route passes,
+        in order (empty for a world without lights).
     """
 
     points: np.ndarray
     commands: np.ndarray
+    stop_lines: np.ndarray = field(default_factory=lambda: np.zeros(0))
 
     @property
     def length(self) -> float:
@@ -261,10 +265,15 @@ class World(Plugin):
     "weather": str}`` and must raise ``ValueError`` naming the valid choices for
     an unknown town, route or weather. ``validate(options)`` does that check
     alone, so a run can refuse bad input before any episode.
+
+    A world with ``spans = True`` also takes ``options["span"] = (start, end)`` [m]: drive
+    only that part of the route (a *section*), as a route of its own: the ego starts
+    standing at ``start``, the goal is at ``end``, the rest of the world runs as usual.
     """
 
     tau: float = 0.05  # [s] slot duration, one world step
     vehicle: VehicleSpec | None = None  # the ego; None: a world without one to steer
+    spans: bool = False  # reset takes options["span"]: sections of the fixed routes
 
     @abc.abstractmethod
     def towns(self, split: Literal["train", "test"]) -> list[str]:
@@ -278,8 +287,13 @@ class World(Plugin):
     def routes(self, town: str) -> list[int]:
         """Identifiers of the fixed evaluation routes of ``town``."""
 
+    def route(self, town: str, route: int) -> Route:
+        """The fixed route ``route`` of ``town``, as an episode on it would drive it."""
+        raise NotImplementedError(f"world {self.cfg.name!r} does not show its routes")
+
     def validate(self, options: dict[str, Any]) -> None:
-        """Raise ``ValueError`` if ``options`` names an unknown town, route or weather.
+        """Raise ``ValueError`` if ``options`` names an unknown town, route or weather, or a
+        span the route does not have.
 
         ``options["route"] = None`` checks the town and weather only.
         """
@@ -295,6 +309,16 @@ class World(Plugin):
                 f"unknown route {options['route']!r} in {options['town']}; "
                 f"choose from {self.routes(options['town'])}"
             )
+        span = options.get("span")
+        if span is not None:
+            if not self.spans:
+                raise ValueError(f"world {self.cfg.name!r} drives whole routes only, not the "
+                                 f"section {list(span)}")
+            length = self.route(options["town"], options["route"]).length
+            if not (len(span) == 2 and 0.0 <= span[0] < span[1] <= length + 1e-6):
+                raise ValueError(f"section {list(span)} of route {options['route']} in "
+                                 f"{options['town']} must be [start, end] m with "
+                                 f"0 <= start < end <= {length:.1f}")
 
     @abc.abstractmethod
     def reset(

@@ -113,11 +113,18 @@ def launch(
         GlobalHydra.instance().clear()
 
 
-def show_config(overrides: Sequence[str], config_name: str = "run") -> str:
-    """The composed job config as YAML (``tocd-bench run --cfg``)."""
-    from hydra import compose, initialize_config_module
-    from omegaconf import OmegaConf
+def compose(overrides: Sequence[str], config_name: str = "run") -> Any:
+    """The job config ``overrides`` make (a DictConfig), checked as a job's would be."""
+    from hydra import compose as hydra_compose
+    from hydra import initialize_config_module
 
     prepare(overrides, config_name)
     with initialize_config_module("tocd_bench.config", version_base="1.3"):
-        return OmegaConf.to_yaml(compose(config_name, list(overrides)))
+        return hydra_compose(config_name, list(overrides))
+
+
+def show_config(overrides: Sequence[str], config_name: str = "run") -> str:
+    """The composed job config as YAML (``tocd-bench run --cfg``)."""
+    from omegaconf import OmegaConf
+
+    return OmegaConf.to_yaml(compose(overrides, config_name))

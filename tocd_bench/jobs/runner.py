@@ -70,6 +70,17 @@ def episodes_of(cfg: DictConfig, world: World) -> list[dict[str, Any]]:
     if ev.repetitions < 1:
         raise ValueError(f"eval.repetitions must be >= 1, got {ev.repetitions}")
     plan = []
+    if ev.sections is not None:
+        if ev.towns is not None or ev.routes is not None:
+            raise ValueError("eval.sections replaces eval.towns and eval.routes; set one")
+        for sec in ev.sections:
+            span = [float(sec.start), float(sec.end)]
+            for weather in weathers:
+                world.validate({"town": sec.town, "route": int(sec.route), "weather": weather,
+                                "span": span})
+                plan += [{"town": sec.town, "route": int(sec.route), "weather": weather,
+                          "repetition": rep, "span": span} for rep in range(ev.repetitions)]
+        return plan
     for town in towns:
         world.validate({"town": town, "route": None, "weather": weathers[0]})
         routes = list(ev.routes) if ev.routes is not None else world.routes(town)

@@ -12,6 +12,7 @@ from __future__ import annotations
 import hashlib
 import math
 import time
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -39,9 +40,12 @@ FAILURE_POLICIES = ("hold", "grey", "skip")
 STAGES = (*TRANSPORT_STAGES, "agent", "world", "score")
 
 
-def episode_seed(base: int, town: str, route: int, weather: str, repetition: int) -> int:
-    """A 63-bit seed from the episode's identity, independent of sweep order and parallelism."""
-    key = f"{base}|{town}|{route}|{weather}|{repetition}".encode()
+def episode_seed(base: int, town: str, route: int, weather: str, repetition: int,
+                 span: Sequence[float] | None = None) -> int:
+    """A 63-bit seed from the episode's identity, independent of sweep order and parallelism;
+    a section (``span`` [m] of the route) is another identity."""
+    section = "" if span is None else f"|{float(span[0])!r}-{float(span[1])!r}"
+    key = f"{base}|{town}|{route}|{weather}|{repetition}{section}".encode()
     return int.from_bytes(hashlib.sha256(key).digest()[:8], "little") >> 1
 
 
@@ -177,9 +181,11 @@ class ClosedLoop:
         weather: str,
         repetition: int,
         base_seed: int,
+        span: Sequence[float] | None = None,
     ) -> dict[str, Any]:
-        """Drive one episode; returns its result row (see :mod:`tocd_bench.report.results`)."""
-        seed = episode_seed(base_seed, town, route, weather, repetition)
+        """Drive one episode, of the whole route or of its section ``span`` = (start, end)
+        [m]; returns its result row (see :mod:`tocd_bench.report.results`)."""
+        seed = episode_seed(base_seed, town, route, weather, repetition, span)
         world_seed, codec_ss, channel_ss, agent_ss, link_ss = np.random.SeedSequence(seed).spawn(5)
         self.codec.seed(np.random.default_rng(codec_ss))
         self.link.seed(np.random.default_rng(link_ss))
@@ -189,10 +195,9 @@ class ClosedLoop:
         clock = time.perf_counter
         stats = EpisodeStats()
         try:
-            obs, info = self.world.reset(
-                int(world_seed.generate_state(1)[0]),
-                {"town": town, "route": route, "weather": weather},
-            )
+            where = {"town": town, "route": route, "weather": weather}
+            obs, info = self.world.reset(int(world_seed.generate_state(1)[0]),
+                                         where if span is None else {**where, "span": span})
         except ValueError:
             raise
         except Exception as exc:
@@ -287,6 +292,7 @@ class ClosedLoop:
             "route": route,
             "weather": weather,
             "repetition": repetition,
+            **({} if span is None else {"span": [float(span[0]), float(span[1])]}),
             "seed": seed,
             **asdict(score),
             "slots": slot,

@@ -26,6 +26,7 @@ from tocd_bench.contract import (
     Measurements,
     Observation,
     PluginConfig,
+    Route,
     StepInfo,
     VehicleSpec,
     World,
@@ -34,7 +35,7 @@ from tocd_bench.contract import (
 
 from . import camera as cam
 from .privileged import ACTOR_KINDS, ActorList, ActorState, LightMap, LightState, PrivilegedState
-from .routes import N_FIXED, RoutePlan, plan_route
+from .routes import N_FIXED, RoutePlan, plan_route, section_of
 from .sim import (
     CAR_LENGTH,
     CAR_WIDTH,
@@ -107,6 +108,8 @@ TARGET_MIN = 4.0  # [m] the target point is the first coarse node at least this 
 class PymunkTown(World):
     """2D towns on pymunk: ego car, NPC traffic, pedestrians, lights, OpenCV camera."""
 
+    spans = True
+
     def __init__(self, cfg: PymunkTownConfig) -> None:
         super().__init__(cfg)
         ego = VehicleParams()
@@ -120,7 +123,7 @@ class PymunkTown(World):
         if c.mode not in ("forward", "topdown"):
             raise ValueError(f"unknown camera mode {c.mode!r}; choose from ['forward', 'topdown']")
         self._cameras: dict[str, cam.Camera] = {}
-        self._routes: dict[tuple[str, int], RoutePlan] = {}
+        self._routes: dict[tuple[str, int, tuple[float, float] | None], RoutePlan] = {}
 
     # ------------------------------------------------------------------ catalogue
     def towns(self, split: Literal["train", "test"]) -> list[str]:
@@ -136,13 +139,19 @@ class PymunkTown(World):
     def version(self) -> str:
         return VERSION
 
-    def route_plan(self, town: str, route: int) -> RoutePlan:
-        """The (cached) route ``route`` of ``town``."""
-        key = (town, route)
+    def route_plan(self, town: str, route: int,
+                   span: tuple[float, float] | None = None) -> RoutePlan:
+        """The (cached) route ``route`` of ``town``, or its section ``span`` [m]."""
+        key = (town, route, None if span is None else tuple(map(float, span)))
         if key not in self._routes:
             t = get_town(town)
-            self._routes[key] = plan_route(t, route, t.spec.seed)
+            whole = self._routes.get((town, route, None)) or plan_route(t, route, t.spec.seed)
+            self._routes[(town, route, None)] = whole
+            self._routes[key] = whole if span is None else section_of(t, whole, *key[2])
         return self._routes[key]
+
+    def route(self, town: str, route: int) -> Route:
+        return self.route_plan(town, route).route
 
     # ------------------------------------------------------------------ episode
     def reset(self, seed: int, options: dict[str, Any]) -> tuple[Observation, dict[str, Any]]:
@@ -151,7 +160,8 @@ class PymunkTown(World):
         cfg = self.cfg
         town = get_town(options["town"])
         self.town = town
-        self.plan = plan = self.route_plan(options["town"], int(options["route"]))
+        self.plan = plan = self.route_plan(options["town"], int(options["route"]),
+                                           options.get("span"))
         self.weather = WEATHERS[options["weather"]]
         ss = np.random.SeedSequence(int(seed))
         traffic_rng, camera_rng = (np.random.default_rng(s) for s in ss.spawn(2))

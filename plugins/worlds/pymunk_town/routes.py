@@ -41,6 +41,8 @@ class RoutePlan:
         ``[J, 3]`` centre and radius of every junction the route crosses [m].
     paths : list[int]
         Lane-graph paths driven, in order.
+    start_offset : float
+        Where on the first path the route starts [m].
     """
 
     route: Route
@@ -50,6 +52,7 @@ class RoutePlan:
     lights: list[tuple[float, int]]
     junctions: np.ndarray
     paths: list[int]
+    start_offset: float
 
 
 def plan_route(town: Town, route_id: int, seed: int) -> RoutePlan:
@@ -64,6 +67,19 @@ def plan_route(town: Town, route_id: int, seed: int) -> RoutePlan:
         if paths is not None:
             return _build(town, *paths)
     raise RuntimeError(f"no route found in {town.name} for id {route_id}")
+
+
+def section_of(town: Town, plan: RoutePlan, start: float, end: float) -> RoutePlan:
+    """The part of ``plan`` from arc length ``start`` to ``end`` [m], as a route of its own
+    (its arc lengths, coarse nodes and stop lines counted from ``start``)."""
+    offsets, at = [], -plan.start_offset  # arc length at which each path begins
+    for p in plan.paths:
+        offsets.append(at)
+        at += float(town.paths.length[p])
+    first = max(k for k, o in enumerate(offsets) if o <= start)
+    last = max(k for k, o in enumerate(offsets) if o < end)
+    return _build(town, plan.paths[first:last + 1], start - offsets[first],
+                  end - offsets[last])
 
 
 def _walk(town: Town, rng: np.random.Generator) -> tuple[list[int], float, float] | None:
@@ -145,10 +161,11 @@ def _build(town: Town, paths: list[int], s0: float, s1: float) -> RoutePlan:
             if lid >= 0:
                 lights.append((float(acc), lid))
         acc += town.paths.length[p]
-    route = Route(points=pts, commands=command.astype(np.int8))
+    route = Route(points=pts, commands=command.astype(np.int8),
+                  stop_lines=np.array([at for at, _ in lights], float))
     coarse = np.array(sorted(set(coarse)))
     return RoutePlan(route, s, coarse, s[coarse], lights,
-                     np.array(junctions, float).reshape(-1, 3), list(paths))
+                     np.array(junctions, float).reshape(-1, 3), list(paths), float(s0))
 
 
 def _at(poly: np.ndarray, seg: np.ndarray, s: float) -> np.ndarray:
