@@ -284,12 +284,13 @@ def test_stopped_run_goes_on_where_it_stopped(tmp_path, stop, workers) -> None:
     kept = _journaled(stopped)
     assert 10 <= kept < 100
     if stop != "SIGKILL":  # Ctrl-C, SIGTERM: a record of what was driven, how to go on
-        assert code == 130
+        err = job.stderr.read().decode()
+        assert code == 130, err
         (interim,) = records(stopped)
         how = {"SIGINT": "Ctrl-C", "SIGTERM": "SIGTERM"}[stop]
         assert interim["status"] == "interrupted" and interim["error"] == f"interrupted ({how})"
         assert len(interim["episodes"]) >= 10
-        assert "run the same command again to go on from there" in job.stderr.read().decode()
+        assert "run the same command again to go on from there" in err
     assert main([*argv, f"hydra.run.dir={stopped}"]) == 0
     assert main([*argv, f"hydra.run.dir={tmp_path / 'whole'}"]) == 0
     (resumed,), (whole,) = records(stopped), records(tmp_path / "whole")

@@ -23,6 +23,7 @@ from . import (
     new,
     plugins,
     protocol,
+    reproduce,
     run,
     select_sections,
     table,
@@ -37,8 +38,8 @@ app = typer.Typer(
     pretty_exceptions_enable=False,
 )
 
-for module in (run, link, collect, train, table, plugins, protocol, select_sections, new,
-               calibrate):
+for module in (run, link, collect, train, table, plugins, protocol, select_sections,
+               reproduce, new, calibrate):
     module.register(app)
 
 

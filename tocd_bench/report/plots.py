@@ -86,3 +86,45 @@ def plot_link(records: Sequence[dict[str, Any]], out: str | Path) -> Path:
     fig.savefig(out, dpi=120)
     plt.close(fig)
     return out
+
+
+def plot_curves(curves: Sequence[Any], reference: Any, x_label: str, title: str, x_log: bool,
+                out_base: str | Path) -> list[Path]:
+    """DS against one swept value, a curve per series with its 95 % intervals; the
+    ``reference`` curve's first point as a dashed horizontal line.
+
+    ``curves`` hold ``label`` and ``points`` ``[(x, mean, half or None, episodes)]``
+    (:class:`tocd_bench.experiments.reproduce.Curve`). Writes ``out_base`` ``.png`` and
+    ``.pdf``; returns both paths.
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 4.2))
+    for curve in curves:
+        if not curve.points:
+            continue
+        xs = [p[0] for p in curve.points]
+        ys = [p[1] for p in curve.points]
+        err = [p[2] if p[2] is not None else 0.0 for p in curve.points]
+        ax.errorbar(xs, ys, yerr=err, marker="o", ms=4, capsize=3, label=curve.label)
+    if reference is not None and reference.points:
+        ax.axhline(reference.points[0][1], ls="--", color="grey", label=reference.label)
+    if x_log:
+        ax.set_xscale("log")
+    ax.set_xlabel(x_label)
+    ax.set_ylabel("driving score")
+    ax.set_ylim(-2, 102)
+    ax.set_title(title, fontsize=10)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    base = Path(out_base)
+    base.parent.mkdir(parents=True, exist_ok=True)
+    paths = [base.with_suffix(".png"), base.with_suffix(".pdf")]
+    for path in paths:
+        fig.savefig(path, dpi=150)
+    plt.close(fig)
+    return paths

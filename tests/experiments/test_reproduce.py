@@ -1,0 +1,84 @@
+"""The paper's experiments as sweeps: their points, what is not available yet, and a
+reproduction that writes its figures, tables and report and resumes."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from tocd_bench.cli import main
+from tocd_bench.contract import registry
+from tocd_bench.experiments.paper import available, delay_split, experiments
+from tocd_bench.experiments.reproduce import sweep_dir
+
+
+def test_the_paper_scale_has_every_point_of_the_four_figures() -> None:
+    by_name = {e.name: e for e in experiments("paper")}
+    assert list(by_name) == ["bandwidth", "snr", "selection", "delay"]
+    snr = {s.label: s.values for s in by_name["snr"].series}
+    assert snr["BPG"] == (0.0, 5.0, 10.0, 15.0, 20.0) and "DTCP-1" in snr
+    assert "codec.target_ratio=0.183" in next(s for s in by_name["snr"].series
+                                              if s.label == "BPG").fixed
+    sel = by_name["selection"].series[0]
+    assert sel.values == (168, 336, 504, 672, 840, 1008, 1024)
+    delay = {s.label: s for s in by_name["delay"].series}
+    assert sorted(delay) == ["BPG", "DTCP-1", "DTCP-2", "DTCP-3", "DTCP-4", "DTCP-5"]
+    assert [sum(v.values()) for v in delay["BPG"].values] == list(range(0, 21, 2))
+    ratios = {s.label: s.values for s in by_name["bandwidth"].series}
+    assert max(ratios["JPEG"]) >= 0.4 and min(ratios["JPEG2000"]) < 0.05
+
+
+def test_a_delay_is_split_over_the_two_ways_of_the_link() -> None:
+    assert [delay_split(d) for d in (0, 1, 2, 7)] == [
+        {"uplink": 0, "downlink": 0}, {"uplink": 1, "downlink": 0},
+        {"uplink": 1, "downlink": 1}, {"uplink": 4, "downlink": 3}]
+
+
+def test_series_of_missing_plugins_are_not_available() -> None:
+    registry.discover()
+    for e in experiments("quick"):
+        for s in e.series:
+            expected = all(n in registry.names(k) for k, n in s.needs)
+            assert available(s, registry.names) == expected
+            if "agent=dtcp1" in s.fixed and "dtcp1" not in registry.names("agent"):
+                assert not available(s, registry.names)
+    with pytest.raises(ValueError, match="unknown scale 'huge'; choose from quick, paper"):
+        experiments("huge")
+
+
+def test_reproduce_writes_figures_tables_and_a_report_and_resumes(sandbox, capsys,
+                                                                 tmp_path) -> None:
+    """The delay experiment at quick scale, cut to 3 slots an episode in one weather: the
+    BPG curve runs as a sweep, the DTCP curves are listed as not available; run again,
+    it drives nothing and writes the same report."""
+    out = tmp_path / "rep"
+    argv = ["reproduce", "--scale", "quick", "--only", "delay", "--out", str(out),
+            "loop.max_slots=3", "eval.weathers=[ClearNoon]", "progress=false"]
+    assert main(argv) == 0
+    captured = capsys.readouterr()
+    assert "delay / DTCP-1: not available (codec jscc_vib, agent dtcp1 not registered)" \
+        in captured.err
+    delay = next(e for e in experiments("quick") if e.name == "delay")
+    bpg = next(s for s in delay.series if s.label == "BPG")
+    records = sorted(sweep_dir(out, delay, bpg).rglob("record.json"))
+    assert len(records) == len(bpg.values) == 3
+    for name in ("figures/delay.png", "figures/delay.pdf", "tables/delay.md",
+                 "tables/delay.csv", "REPORT.md"):
+        assert (out / name).is_file(), name
+    report = (out / "REPORT.md").read_text()
+    assert "| DTCP-1 | | not available | |" in report
+    assert [line.split("|")[2].strip() for line in report.splitlines()
+            if line.startswith("| BPG |")] == ["0", "10", "20"]
+    stamps = [p.stat().st_mtime_ns for p in records]
+    assert main(argv) == 0
+    assert [p.stat().st_mtime_ns for p in records] == stamps
+    assert (out / "REPORT.md").read_text() == report
+
+
+def test_an_unknown_experiment_is_one_line(sandbox, capsys, tmp_path) -> None:
+    assert main(["reproduce", "--only", "latency", "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err == ("error: unknown experiment 'latency'; choose from bandwidth, snr, "
+                   "selection, delay")
+    assert not Path(tmp_path / "runs").exists()
