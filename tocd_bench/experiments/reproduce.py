@@ -99,14 +99,18 @@ def curves(out: Path, experiment: Experiment) -> list[Curve]:
 
 def write_outputs(out: Path, chosen: Sequence[Experiment]) -> list[Path]:
     """Figures (PNG and PDF), ranked tables (markdown and CSV) and ``REPORT.md``."""
+    from tocd_bench.experiments import claims as paper_claims
     from tocd_bench.report.plots import plot_curves
     from tocd_bench.report.results import read_records
     from tocd_bench.report.tables import render_table
 
     written: list[Path] = []
     sections = []
+    claims = paper_claims.load()
+    by_experiment: dict[str, dict[str, Any]] = {}
     for e in chosen:
         measured = curves(out, e)
+        by_experiment[e.name] = {c.label: c.points for c in measured}
         ref = next((c for c in measured if e.reference and c.label == e.reference.label), None)
         lines = [c for c in measured if c is not ref]
         if any(c.points for c in measured):
@@ -120,23 +124,51 @@ def write_outputs(out: Path, chosen: Sequence[Experiment]) -> list[Path]:
                 path.parent.mkdir(parents=True, exist_ok=True)
                 path.write_text(render_table(records, fmt=fmt) + "\n")
                 written.append(path)
-        sections.append(_report_section(e, measured))
+        sections.append(_report_section(e, measured, claims["values"].get(e.name, {})))
+    verdicts = paper_claims.judge(
+        [c for c in claims["claims"] if c["experiment"] in by_experiment], by_experiment)
     report = out / "REPORT.md"
     report.write_text("# Reproduction of the paper's experiments\n\n"
                       "Made by `tocd-bench reproduce`; each number is the mean driving score "
-                      "of a point's episodes ± its 95 % half-width.\n\n" + "\n".join(sections))
+                      "of a point's episodes ± its 95 % half-width; `paper` is the paper's "
+                      "number where its text gives one.\n\n" + "\n".join(sections)
+                      + "\n" + _claims_section(verdicts))
     return [*written, report]
 
 
-def _report_section(e: Experiment, measured: Sequence[Curve]) -> str:
+def _report_section(e: Experiment, measured: Sequence[Curve],
+                    paper: dict[str, dict[Any, float]]) -> str:
+    from tocd_bench.experiments.claims import ratio_at
+
     rows = [f"## {e.name}: {e.figure}", "", f"![{e.name}](figures/{e.name}.png)", "",
-            f"| series | {e.x_label} | DS | episodes |", "| :--- | ---: | ---: | ---: |"]
+            f"| series | {e.x_label} | DS | episodes | paper |",
+            "| :--- | ---: | ---: | ---: | ---: |"]
     for c in measured:
+        theirs = {float(x): v for x, v in paper.get(c.label, {}).items()}
         if not c.available:
-            rows.append(f"| {c.label} | | not available | |")
+            rows.append(f"| {c.label} | | not available | | "
+                        f"{', '.join(f'{v:g} at {x:g}' for x, v in theirs.items())} |")
         for x, mean, half, n in c.points:
             ci = f"± {half:.1f}" if half is not None else "± n/a"
-            rows.append(f"| {c.label} | {x:.4g} | {mean:.1f} {ci} | {n} |")
+            rows.append(f"| {c.label} | {x:.4g} | {mean:.1f} {ci} | {n} | "
+                        f"{theirs.get(x, '')} |")
         for error in c.failed:
-            rows.append(f"| {c.label} | | failed: {error} | |")
+            rows.append(f"| {c.label} | | failed: {error} | | |")
+    if e.name == "bandwidth":
+        rows += ["", "Smallest ratio at which each curve reaches DS 90 (interpolated):", ""]
+        for c in measured:
+            if c.points:
+                r = ratio_at(c.points, 90.0)
+                rows.append(f"- {c.label}: {'never' if r is None else f'{r:.4g}'}")
+    return "\n".join(rows) + "\n"
+
+
+def _claims_section(verdicts: Sequence[Any]) -> str:
+    rows = ["## The paper's claims", "",
+            "Each claim of the paper's text about these figures "
+            "(`tocd_bench/experiments/paper_claims.yaml`), judged from the records.", "",
+            "| claim | paper section | verdict | measured |", "| :--- | :--- | :--- | :--- |"]
+    for v in verdicts:
+        rows.append(f"| {v.claim['text']} | {v.claim['section']} | **{v.verdict}** | "
+                    f"{v.detail} |")
     return "\n".join(rows) + "\n"
