@@ -82,3 +82,18 @@ def test_an_unknown_experiment_is_one_line(sandbox, capsys, tmp_path) -> None:
     assert err == ("error: unknown experiment 'latency'; choose from bandwidth, snr, "
                    "selection, delay")
     assert not Path(tmp_path / "runs").exists()
+
+
+def test_a_record_belongs_to_a_curve_only_at_one_of_its_values() -> None:
+    """Points are folders named by value: a grid that changes adds folders, and the curve
+    reads only its current values."""
+    by_name = {e.name: e for e in experiments("quick")}
+    jpeg = next(s for s in by_name["bandwidth"].series if s.label == "JPEG")
+    assert jpeg.sweep()[-1] == "hydra.sweep.subdir='codec.target_ratio=${codec.target_ratio}'"
+    assert jpeg.measures({"codec": {"target_ratio": 0.1}})
+    assert not jpeg.measures({"codec": {"target_ratio": 0.075}})
+    bpg = next(s for s in by_name["delay"].series if s.label == "BPG")
+    assert bpg.sweep()[-1] == ("hydra.sweep.subdir='uplink=${delay.uplink}_downlink="
+                               "${delay.downlink}'")
+    assert bpg.measures({"delay": {"uplink": 5, "downlink": 5, "encode": 0}})
+    assert not bpg.measures({"delay": {"uplink": 5, "downlink": 4}})

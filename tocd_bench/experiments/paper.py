@@ -59,8 +59,24 @@ class Series:
         return re.sub(r"[^a-z0-9]+", "_", self.label.lower()).strip("_")
 
     def sweep(self) -> list[str]:
-        """The series as ``tocd-bench run -m`` overrides."""
-        return [*self.fixed, f"{self.key}={','.join(map(_override_value, self.values))}"]
+        """The series as ``tocd-bench run -m`` overrides; each point's folder is named by
+        its value (``codec.target_ratio=0.1``), so a grid that changes adds folders."""
+        if self.values and isinstance(self.values[0], dict):
+            name = "_".join(f"{k}=${{{self.key}.{k}}}" for k in self.values[0])
+        else:
+            name = f"{self.key}=${{{self.key}}}"
+        return [*self.fixed, f"{self.key}={','.join(map(_override_value, self.values))}",
+                f"hydra.sweep.subdir='{name}'"]
+
+    def measures(self, config: dict[str, Any]) -> bool:
+        """Whether a record's ``config`` is one of this series' points."""
+        node: Any = config
+        for part in self.key.split("."):
+            node = node.get(part) if isinstance(node, dict) else None
+        if self.values and isinstance(self.values[0], dict):
+            return isinstance(node, dict) and any(
+                all(node.get(k) == v for k, v in value.items()) for value in self.values)
+        return any(node == v for v in self.values)
 
 
 @dataclass(frozen=True)
@@ -135,18 +151,19 @@ class Grids:
 
 # the bandwidth grid, to 0.4 and densest around the knee, from about the smallest ratio
 # each codec reaches on test_town05's frames over the paper's link (one 2048-bit block is
-# 1024 symbols, 0.0139 of a 96x256 frame): JPEG 0.069 (its headers), BPG 0.014-0.028,
-# JPEG2000 0.014; a point below a frame's minimum fails with that minimum in its record
+# 1024 symbols, 0.0139 of a 96x256 frame): JPEG 0.069-0.083 (its headers; 0.075 failed on
+# a frame needing 0.083), BPG 0.014-0.028, JPEG2000 0.014; a point below a frame's minimum
+# fails with that minimum in its record
 RATIO_GRID = (0.02, 0.03, 0.05, 0.075, 0.1, 0.15, 0.2, 0.3, 0.4)
 GRIDS = {
     "paper": Grids(
-        ratios={"jpeg": RATIO_GRID[3:], "jpeg2000": RATIO_GRID, "bpg": RATIO_GRID[1:]},
+        ratios={"jpeg": RATIO_GRID[4:], "jpeg2000": RATIO_GRID, "bpg": RATIO_GRID[1:]},
         snrs=(0.0, 5.0, 10.0, 15.0, 20.0),
         selected=(168, 336, 504, 672, 840, 1008, 1024),
         deltas=tuple(range(0, 21, 2)),
     ),
     "quick": Grids(
-        ratios={"jpeg": (0.075, 0.2), "jpeg2000": (0.03, 0.2), "bpg": (0.03, 0.2)},
+        ratios={"jpeg": (0.1, 0.2), "jpeg2000": (0.03, 0.2), "bpg": (0.03, 0.2)},
         snrs=(5.0, 20.0),
         selected=(504, 1024),
         deltas=(0, 10, 20),

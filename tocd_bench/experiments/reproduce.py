@@ -82,6 +82,8 @@ def curves(out: Path, experiment: Experiment) -> list[Curve]:
         folder = sweep_dir(out, experiment, s)
         records = read_records([folder]) if folder.is_dir() else []
         for rec in records:
+            if not s.measures(rec.get("config", {})):
+                continue  # a point of an earlier grid
             if rec.get("status") != "ok":
                 curve.failed.append(str(rec.get("error")))
                 continue
