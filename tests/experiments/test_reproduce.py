@@ -97,3 +97,14 @@ def test_a_record_belongs_to_a_curve_only_at_one_of_its_values() -> None:
                                "${delay.downlink}'")
     assert bpg.measures({"delay": {"uplink": 5, "downlink": 5, "encode": 0}})
     assert not bpg.measures({"delay": {"uplink": 5, "downlink": 4}})
+
+
+def test_a_failed_point_is_in_the_report_and_the_exit_code(sandbox, capsys, tmp_path) -> None:
+    out = tmp_path / "rep"
+    argv = ["reproduce", "--only", "delay", "--out", str(out), "codec.target_ratio=0.001",
+            "loop.max_slots=3", "eval.weathers=[ClearNoon]", "progress=false"]
+    assert main(argv) == 1
+    assert "3 point(s) failed" in capsys.readouterr().err
+    report = (out / "REPORT.md").read_text()
+    assert report.count("| BPG | | failed: codec plugin 'bpg' raised ValueError: "
+                        "codec.target_ratio=0.001 is below what bpg can reach") == 3

@@ -48,7 +48,7 @@ def run(scale: str, only: Sequence[str], out: Path, overrides: Sequence[str],
     if unknown:
         raise ValueError(f"unknown experiment {sorted(unknown)[0]!r}; choose from "
                          f"{', '.join(e.name for e in experiments(scale))}")
-    registry.discover()
+    registry.discover(hydra_app.plugin_paths(overrides))  # drop-in plugins count too
     todo = [(e, s) for e in chosen for s in series_of(e) if available(s, registry.names)]
     total = sum(len(s.values) for _, s in todo)
     done, started = 0, time.monotonic()

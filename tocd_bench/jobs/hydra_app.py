@@ -31,6 +31,16 @@ def _values(override: Any) -> list[Any]:
     return [override.value()]
 
 
+def plugin_paths(overrides: Sequence[str]) -> list[str]:
+    """The drop-in plugin folders ``plugins.paths=[...]`` names (every value of a sweep)."""
+    extra: list[str] = []
+    for ov in parse_overrides(overrides):
+        if ov.key_or_group == "plugins.paths":
+            for value in _values(ov):
+                extra += [str(v) for v in (value if isinstance(value, list) else [value])]
+    return extra
+
+
 def prepare(overrides: Sequence[str], config_name: str = "run", multirun: bool = False) -> None:
     """Load plugins (including ``plugins.paths=[...]`` folders), check plugin choices,
     then every job's settings (:mod:`tocd_bench.jobs.overrides`).
@@ -43,12 +53,7 @@ def prepare(overrides: Sequence[str], config_name: str = "run", multirun: bool =
 
     schema.store()
     parsed = parse_overrides(overrides)
-    extra: list[str] = []
-    for ov in parsed:
-        if ov.key_or_group == "plugins.paths":
-            for value in _values(ov):
-                extra += [str(v) for v in (value if isinstance(value, list) else [value])]
-    registry.discover(extra)
+    registry.discover(plugin_paths(overrides))
     for ov in parsed:
         if ov.key_or_group in PLUGIN_KINDS and not ov.is_delete():
             for name in _values(ov):
