@@ -59,6 +59,8 @@ def test_reproduce_writes_figures_tables_and_a_report_and_resumes(sandbox, capsy
     captured = capsys.readouterr()
     assert "delay / DTCP-1: not available (codec jscc_vib, agent dtcp1 not registered)" \
         in captured.err
+    assert "[0/3 points, 0/24 episodes] delay / BPG: 3 points" in captured.err  # 8 sections
+    assert "[3/3 points, 24/24 episodes] done in" in captured.err
     delay = next(e for e in experiments("quick") if e.name == "delay")
     bpg = next(s for s in delay.series if s.label == "BPG")
     records = sorted(sweep_dir(out, delay, bpg).rglob("record.json"))

@@ -51,7 +51,9 @@ def run(scale: str, only: Sequence[str], out: Path, overrides: Sequence[str],
     registry.discover(hydra_app.plugin_paths(overrides))  # drop-in plugins count too
     todo = [(e, s) for e in chosen for s in series_of(e) if available(s, registry.names)]
     total = sum(len(s.values) for _, s in todo)
-    done, started = 0, time.monotonic()
+    each = {(e.name, s.label): _episodes_per_point(e, s, scale, overrides) for e, s in todo}
+    episodes = sum(each[e.name, s.label] * len(s.values) for e, s in todo)
+    done, driven, started = 0, 0, time.monotonic()
     for e in chosen:
         for s in series_of(e):
             if not available(s, registry.names):
@@ -59,14 +61,30 @@ def run(scale: str, only: Sequence[str], out: Path, overrides: Sequence[str],
                     f"({', '.join(f'{k} {n}' for k, n in s.needs)} not registered)")
     for e, s in todo:
         elapsed = time.monotonic() - started
-        eta = f", about {elapsed / done * (total - done) / 60:.0f} min left" if done else ""
-        say(f"[{done}/{total} points{eta}] {e.name} / {s.label}: {len(s.values)} points")
+        eta = (f", about {elapsed / driven * (episodes - driven) / 60:.0f} min left"
+               if driven else "")
+        say(f"[{done}/{total} points, {driven}/{episodes} episodes{eta}] {e.name} / "
+            f"{s.label}: {len(s.values)} points")
         hydra_app.launch(drive_job, [
             e.preset, *s.sweep(), *(QUICK_EVAL if scale == "quick" else ()), *overrides,
             f"hydra.sweep.dir={sweep_dir(out, e, s)}"], multirun=True)
         done += len(s.values)
-    say(f"[{done}/{total} points] done in {(time.monotonic() - started) / 60:.1f} min")
+        driven += each[e.name, s.label] * len(s.values)
+    say(f"[{done}/{total} points, {driven}/{episodes} episodes] done in "
+        f"{(time.monotonic() - started) / 60:.1f} min")
     return chosen
+
+
+def _episodes_per_point(e: Experiment, s: Series, scale: str, overrides: Sequence[str]
+                        ) -> int:
+    """Episodes of one point of ``s``: its protocol's sections x weathers x repetitions."""
+    from tocd_bench.jobs import hydra_app
+
+    ev = hydra_app.compose([e.preset, *s.fixed, *(QUICK_EVAL if scale == "quick" else ()),
+                            *overrides]).eval
+    sections = len(ev.sections) if ev.sections is not None else 1
+    weathers = len(ev.weathers) if ev.weathers is not None else 1
+    return sections * weathers * int(ev.repetitions)
 
 
 def curves(out: Path, experiment: Experiment) -> list[Curve]:
