@@ -46,7 +46,7 @@ class PluginConfig:
 
     def dataset_needs(self) -> dict[str, int]:
         """The least of each dataset length a plugin with this config trains on, by the
-        collect setting that sets it (``{"future_slots": 25}``); ``tocd-bench collect``
+        collect setting that sets it (tgcp: ``{"future_slots": 20}``); ``tocd-bench collect``
         refuses a dataset too short for every learner. Empty: it needs nothing."""
         return {}
 
