@@ -263,8 +263,13 @@ def _drive(cfg: DictConfig, job: Job) -> None:
         fresh = (loop.run_episode(**ep, base_seed=int(cfg.eval.seed)) for ep in todo)
     elif todo:
         fresh = _parallel_episodes(cfg, todo, min(workers, len(todo)))
-    _collect_rows(_in_plan_order(done, fresh, journal), len(plan), job.episodes, job.frames,
-                  job.progress, label)
+    rows = _in_plan_order(done, fresh, journal)
+    try:
+        _collect_rows(rows, len(plan), job.episodes, job.frames, job.progress, label)
+    finally:  # stopped part-way (Ctrl-C, SIGTERM, an error): cancel the episodes not begun
+        # now, not when the traceback is freed (the pool would drive all of them first)
+        rows.close()
+        getattr(fresh, "close", lambda: None)()
     built["world"].close()
     job.on_success.append(journal.remove)
 
