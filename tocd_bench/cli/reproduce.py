@@ -31,14 +31,14 @@ def register(app: typer.Typer) -> None:
         the figures (PNG, PDF), ranked tables (markdown, CSV) and REPORT.md into --out.
         Series whose plugins do not exist yet are listed as not available. Hydra overrides
         (key=value) go to every point."""
-        from tocd_bench.experiments.reproduce import curves, run, write_outputs
+        from tocd_bench.experiments.reproduce import run, write_outputs
 
         folder = out or Path("reproduce") / scale
         chosen = run(scale, [n for n in only.split(",") if n], folder, list(ctx.args),
                      say=lambda line: typer.echo(line, err=True))
-        for path in write_outputs(folder, chosen):
+        written, failed = write_outputs(folder, chosen)
+        for path in written:
             typer.echo(str(path))
-        failed = sum(len(c.failed) for e in chosen for c in curves(folder, e))
         if failed:  # the report lists them with their errors
             typer.echo(f"{failed} point(s) failed: {folder / 'REPORT.md'} lists them", err=True)
             raise typer.Exit(1)

@@ -117,8 +117,9 @@ def curves(out: Path, experiment: Experiment) -> list[Curve]:
     return result
 
 
-def write_outputs(out: Path, chosen: Sequence[Experiment]) -> list[Path]:
-    """Figures (PNG and PDF), ranked tables (markdown and CSV) and ``REPORT.md``."""
+def write_outputs(out: Path, chosen: Sequence[Experiment]) -> tuple[list[Path], int]:
+    """Figures (PNG and PDF), ranked tables (markdown and CSV) and ``REPORT.md``; returns
+    the files written and how many points failed."""
     from tocd_bench.experiments import claims as paper_claims
     from tocd_bench.report.plots import plot_curves
     from tocd_bench.report.results import read_records
@@ -126,11 +127,13 @@ def write_outputs(out: Path, chosen: Sequence[Experiment]) -> list[Path]:
 
     written: list[Path] = []
     sections = []
+    failed = 0
     claims = paper_claims.load()
     by_experiment: dict[str, dict[str, Any]] = {}
     for e in chosen:
         measured = curves(out, e)
         by_experiment[e.name] = {c.label: c.points for c in measured}
+        failed += sum(len(c.failed) for c in measured)
         ref = next((c for c in measured if e.reference and c.label == e.reference.label), None)
         lines = [c for c in measured if c is not ref]
         if any(c.points for c in measured):
@@ -153,7 +156,7 @@ def write_outputs(out: Path, chosen: Sequence[Experiment]) -> list[Path]:
                       "of a point's episodes ± its 95 % half-width; `paper` is the paper's "
                       "number where its text gives one.\n\n" + "\n".join(sections)
                       + "\n" + _claims_section(verdicts))
-    return [*written, report]
+    return [*written, report], failed
 
 
 def _report_section(e: Experiment, measured: Sequence[Curve],
