@@ -23,7 +23,9 @@ def test_the_paper_scale_has_every_point_of_the_four_figures() -> None:
     sel = by_name["selection"].series[0]
     assert sel.values == (168, 336, 504, 672, 840, 1008, 1024)
     delay = {s.label: s for s in by_name["delay"].series}
-    assert sorted(delay) == ["BPG", "DTCP-1", "DTCP-2", "DTCP-3", "DTCP-4", "DTCP-5"]
+    assert sorted(delay) == ["BPG", "DTCP-1", "DTCP-1, delta_T=4", "DTCP-1, delta_T=6",
+                             "DTCP-2", "DTCP-3", "DTCP-4", "DTCP-5"]
+    assert "agent.delta_t=6" in delay["DTCP-1, delta_T=6"].fixed
     assert [sum(v.values()) for v in delay["BPG"].values] == list(range(0, 21, 2))
     ratios = {s.label: s.values for s in by_name["bandwidth"].series}
     assert max(ratios["JPEG"]) >= 0.4 and min(ratios["JPEG2000"]) < 0.05
@@ -49,29 +51,29 @@ def test_series_of_missing_plugins_are_not_available() -> None:
 
 def test_reproduce_writes_figures_tables_and_a_report_and_resumes(sandbox, capsys,
                                                                  tmp_path) -> None:
-    """The delay experiment at quick scale, cut to 3 slots an episode in one weather: the
+    """The delay experiment at quick scale, cut to 3 slots an episode: the
     BPG curve runs as a sweep, the DTCP curves are listed as not available; run again,
     it drives nothing and writes the same report."""
     out = tmp_path / "rep"
     argv = ["reproduce", "--scale", "quick", "--only", "delay", "--out", str(out),
-            "loop.max_slots=3", "eval.weathers=[ClearNoon]", "progress=false"]
+            "loop.max_slots=3", "progress=false"]
     assert main(argv) == 0
     captured = capsys.readouterr()
     assert "delay / DTCP-1: not available (codec jscc_vib, agent dtcp1 not registered)" \
         in captured.err
-    assert "[0/3 points, 0/24 episodes] delay / BPG: 3 points" in captured.err  # 8 sections
-    assert "[3/3 points, 24/24 episodes] done in" in captured.err
+    assert "[0/2 points, 0/16 episodes] delay / BPG: 2 points" in captured.err  # 8 sections
+    assert "[2/2 points, 16/16 episodes] done in" in captured.err
     delay = next(e for e in experiments("quick") if e.name == "delay")
     bpg = next(s for s in delay.series if s.label == "BPG")
     records = sorted(sweep_dir(out, delay, bpg).rglob("record.json"))
-    assert len(records) == len(bpg.values) == 3
+    assert len(records) == len(bpg.values) == 2
     for name in ("figures/delay.png", "figures/delay.pdf", "tables/delay.md",
                  "tables/delay.csv", "REPORT.md"):
         assert (out / name).is_file(), name
     report = (out / "REPORT.md").read_text()
     assert "| DTCP-1 | | not available | |" in report
     assert [line.split("|")[2].strip() for line in report.splitlines()
-            if line.startswith("| BPG |")] == ["0", "10", "20"]
+            if line.startswith("| BPG |")] == ["0", "10"]
     stamps = [p.stat().st_mtime_ns for p in records]
     assert main(argv) == 0
     assert [p.stat().st_mtime_ns for p in records] == stamps
@@ -106,7 +108,7 @@ def test_a_failed_point_is_in_the_report_and_the_exit_code(sandbox, capsys, tmp_
     argv = ["reproduce", "--only", "delay", "--out", str(out), "codec.target_ratio=0.001",
             "loop.max_slots=3", "eval.weathers=[ClearNoon]", "progress=false"]
     assert main(argv) == 1
-    assert "3 point(s) failed" in capsys.readouterr().err
+    assert "2 point(s) failed" in capsys.readouterr().err
     report = (out / "REPORT.md").read_text()
     assert report.count("| BPG | | failed: codec plugin 'bpg' raised ValueError: "
-                        "codec.target_ratio=0.001 is below what bpg can reach") == 3
+                        "codec.target_ratio=0.001 is below what bpg can reach") == 2

@@ -18,7 +18,7 @@ def register(app: typer.Typer) -> None:
     def reproduce(
         ctx: typer.Context,
         scale: Annotated[str, typer.Option(
-            "--scale", help="quick: a few points, 2 weathers x 1 repetition; paper: every "
+            "--scale", help="quick: a few points, 1 weather x 1 repetition (~15 min); paper: every "
                             "point on eval=paper.")] = "quick",
         only: Annotated[str, typer.Option(
             "--only", help="Comma-separated experiments: bandwidth,snr,selection,delay.")] = "",

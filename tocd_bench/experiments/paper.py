@@ -7,8 +7,8 @@ sweep run again resumes. A series whose plugins are not registered (the paper's 
 JSCC-VIB and DTCP, until they exist) is *not available*: listed, never run.
 
 ``paper`` scale is every point of the paper's figures on ``eval=paper`` (8 sections x 4
-weathers x 3 repetitions = 96 episodes a point); ``quick`` keeps a few points of each
-curve, two weathers and one repetition, for a first look.
+weathers x 3 repetitions = 96 episodes a point); ``quick`` keeps a few points, one
+weather and one repetition (8 episodes a point), for a first look in about 15 minutes.
 """
 
 from __future__ import annotations
@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 from typing import Any
 
 SCALES = ("quick", "paper")
-QUICK_EVAL = ("eval.weathers=[ClearNoon,HardRainNight]", "eval.repetitions=1")
+QUICK_EVAL = ("eval.weathers=[ClearNoon]", "eval.repetitions=1")
 PAPER_RATIOS = {"jpeg": 0.232, "jpeg2000": 0.251, "bpg": 0.183}  # paper, Sec. "Noisy
 # fading channel": where each classical codec drives above 90
 CLASSICAL = {"jpeg": "JPEG", "jpeg2000": "JPEG2000", "bpg": "BPG"}
@@ -94,6 +94,7 @@ class Experiment:
     series: tuple[Series, ...]
     reference: Series | None = None
     x_log: bool = False
+    x_range: tuple[float, float] | None = None  # the paper-scale axis, at every scale
 
     @property
     def preset(self) -> str:
@@ -145,8 +146,12 @@ class Grids:
 
     ratios: dict[str, tuple[float, ...]] = field(default_factory=dict)  # per classical codec
     snrs: tuple[float, ...] = ()
+    snr_codecs: tuple[str, ...] = (*CLASSICAL, *RECONSTRUCTION_JSCC)  # the SNR figure's
     selected: tuple[int, ...] = ()
     deltas: tuple[int, ...] = ()
+    # DTCP-1's delay threshold delta_T [slots] besides the paper's 10, which it chose for
+    # CARLA: this world's steering tolerates about 8 slots (bench/bench_delay_margin.py)
+    thresholds: tuple[int, ...] = ()
 
 
 # the bandwidth grid, to 0.4 and densest around the knee, from about the smallest ratio
@@ -161,12 +166,16 @@ GRIDS = {
         snrs=(0.0, 5.0, 10.0, 15.0, 20.0),
         selected=(168, 336, 504, 672, 840, 1008, 1024),
         deltas=tuple(range(0, 21, 2)),
+        thresholds=(4, 6),
     ),
+    # JPEG2000 and BPG cost ~40 ms a slot (2-3 encodes of ~20 ms to fit each frame),
+    # five times the rest of the loop: quick keeps them out of the SNR figure
     "quick": Grids(
-        ratios={"jpeg": (0.1, 0.2), "jpeg2000": (0.03, 0.2), "bpg": (0.03, 0.2)},
-        snrs=(5.0, 20.0),
+        ratios={"jpeg": (0.1,), "jpeg2000": (0.03,), "bpg": (0.03,)},
+        snrs=(0.0,),
+        snr_codecs=("jpeg", *RECONSTRUCTION_JSCC),
         selected=(504, 1024),
-        deltas=(0, 10, 20),
+        deltas=(0, 10),
     ),
 }
 
@@ -175,7 +184,8 @@ def experiments(scale: str) -> list[Experiment]:
     """The four experiments at ``scale`` (``quick`` or ``paper``)."""
     if scale not in GRIDS:
         raise ValueError(f"unknown scale {scale!r}; choose from {', '.join(SCALES)}")
-    g = GRIDS[scale]
+    g, full = GRIDS[scale], GRIDS["paper"]
+    ratios = [r for grid in full.ratios.values() for r in grid]
     classical = [(name, label) for name, label in CLASSICAL.items()]
     jscc_points = [_series(label, [f"codec={name}"], "channel.snr_db", (20.0,))
                    for name, label in RECONSTRUCTION_JSCC.items()]
@@ -186,30 +196,37 @@ def experiments(scale: str) -> list[Experiment]:
            for name, label in classical],
          *jscc_points,
          _series("DTCP-1", [*VIB, "agent=dtcp1"], "channel.snr_db", (20.0,))),
-        x_log=True,
+        x_log=True, x_range=(min(ratios) / 2, max(ratios)),  # JSCC points sit below the grid
     )
     snr = Experiment(
         "snr", "DS against the SNR of the OFDM channel", "SNR [dB]", _config("channel.snr_db"),
         (*[_series(label, [f"codec={name}", f"codec.target_ratio={PAPER_RATIOS[name]}"],
-                   "channel.snr_db", g.snrs) for name, label in classical],
+                   "channel.snr_db", g.snrs) for name, label in classical
+           if name in g.snr_codecs],
          *[_series(label, [f"codec={name}"], "channel.snr_db", g.snrs)
-           for name, label in RECONSTRUCTION_JSCC.items()],
+           for name, label in RECONSTRUCTION_JSCC.items() if name in g.snr_codecs],
          _series("DTCP-1", [*VIB, "agent=dtcp1"], "channel.snr_db", g.snrs)),
         reference=_series("TGCP, raw frames, ideal link", ["codec=raw", "channel=ideal"],
                           "delay.uplink", (0,)),
+        x_range=(min(full.snrs), max(full.snrs)),
     )
     selection = Experiment(
         "selection", "DS against the JSCC symbols selected, OFDM at 20 dB",
         "selected JSCC symbols l", _config("codec.selected"),
         (_series("DTCP-1", [*VIB, "agent=dtcp1"], "codec.selected", g.selected),),
+        x_range=(min(full.selected), max(full.selected)),
     )
+    deltas = [delay_split(d) for d in g.deltas]
     delay = Experiment(
         "delay", "DS against the end-to-end delay, OFDM at 20 dB", "delay delta [slots]",
         _total_delay,
-        (*[_series(label, [*VIB, f"agent={name}"], "delay", [delay_split(d) for d in g.deltas])
+        (*[_series(label, [*VIB, f"agent={name}"], "delay", deltas)
            for name, label in DTCP.items()],
+         *[_series(f"DTCP-1, delta_T={t}", [*VIB, "agent=dtcp1", f"agent.delta_t={t}"],
+                   "delay", deltas) for t in g.thresholds],
          _series("BPG", ["codec=bpg", f"codec.target_ratio={PAPER_RATIOS['bpg']}", "agent=tgcp"],
-                 "delay", [delay_split(d) for d in g.deltas])),
+                 "delay", deltas)),
+        x_range=(min(full.deltas), max(full.deltas)),
     )
     return [bandwidth, snr, selection, delay]
 

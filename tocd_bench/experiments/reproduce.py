@@ -14,7 +14,14 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from tocd_bench.experiments.paper import QUICK_EVAL, Experiment, Series, available, experiments
+from tocd_bench.experiments.paper import (
+    QUICK_EVAL,
+    Experiment,
+    Series,
+    available,
+    delay_split,
+    experiments,
+)
 
 
 @dataclass
@@ -138,7 +145,7 @@ def write_outputs(out: Path, chosen: Sequence[Experiment]) -> tuple[list[Path], 
         lines = [c for c in measured if c is not ref]
         if any(c.points for c in measured):
             written += plot_curves(lines, ref, e.x_label, e.figure, e.x_log,
-                                   out / "figures" / e.name)
+                                   out / "figures" / e.name, e.x_range)
         records = read_records([out / "runs" / e.name]) if (out / "runs" / e.name).is_dir() \
             else []
         if records:
@@ -183,6 +190,12 @@ def _report_section(e: Experiment, measured: Sequence[Curve],
             if c.points:
                 r = ratio_at(c.points, 90.0)
                 rows.append(f"- {c.label}: {'never' if r is None else f'{r:.4g}'}")
+    if e.name == "delay":
+        split = delay_split(7)
+        rows += ["", f"A delay δ runs split over the link's two ways (δ = 7: "
+                 f"`delay.uplink={split['uplink']}`, `delay.downlink={split['downlink']}`; "
+                 "`delay.*` overrides change it). Why this world's steering tolerates about "
+                 "half the delay CARLA's does: `docs/delay/README.md` in the repository."]
     return "\n".join(rows) + "\n"
 
 

@@ -89,9 +89,11 @@ def plot_link(records: Sequence[dict[str, Any]], out: str | Path) -> Path:
 
 
 def plot_curves(curves: Sequence[Any], reference: Any, x_label: str, title: str, x_log: bool,
-                out_base: str | Path) -> list[Path]:
+                out_base: str | Path, x_range: tuple[float, float] | None = None
+                ) -> list[Path]:
     """DS against one swept value, a curve per series with its 95 % intervals; the
-    ``reference`` curve's first point as a dashed horizontal line.
+    ``reference`` curve's first point as a dashed horizontal line. ``x_range`` (the
+    figure's full axis) keeps a run of a few points on the axis of the whole figure.
 
     ``curves`` hold ``label`` and ``points`` ``[(x, mean, half or None, episodes)]``
     (:class:`tocd_bench.experiments.reproduce.Curve`). Writes ``out_base`` ``.png`` and
@@ -114,6 +116,10 @@ def plot_curves(curves: Sequence[Any], reference: Any, x_label: str, title: str,
         ax.axhline(reference.points[0][1], ls="--", color="grey", label=reference.label)
     if x_log:
         ax.set_xscale("log")
+    if x_range is not None:
+        lo, hi = x_range
+        pad = (hi / lo) ** 0.05 if x_log else 0.05 * (hi - lo)
+        ax.set_xlim(*((lo / pad, hi * pad) if x_log else (lo - pad, hi + pad)))
     ax.set_xlabel(x_label)
     ax.set_ylabel("driving score")
     ax.set_ylim(-2, 102)

@@ -2,7 +2,7 @@
 
 - :mod:`.config`: the agent's, the network's and the loss's dataclass configs (torch-free);
 - :mod:`.network`: TgcpNet, its Beta action head and TCP's loss (tensors in, tensors out);
-- :mod:`.controller`: TCP's waypoint controller and branch fusion;
+- :mod:`.controller`: the waypoint controller and TCP's branch fusion;
 - :mod:`.agent`: the registered ``tgcp`` agent (checkpoint, controller, fusion per slot);
 - :mod:`.training`: behaviour cloning labels and loss for ``tocd-bench train agent=tgcp``;
 - ``checkpoints/``: the shipped weights and their recipe.

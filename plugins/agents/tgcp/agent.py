@@ -27,7 +27,8 @@ class TgcpAgent(Agent):
     decoded by any image codec) and m_t, and fuses two commands (:mod:`.controller`):
 
     * **trajectory branch**: the decoded waypoints (one every ``waypoint_stride`` slots) go
-      to TCP's controller: pure pursuit for the steer, PI on the speed they imply;
+      to the waypoint controller (pure pursuit for the steer, PI on the speed they imply,
+      TCP's brake rules);
     * **control branch**: the mean of the current step's Beta distributions gives steer and
       acceleration (throttle if > 0, brake if < 0).
 

@@ -128,7 +128,7 @@ class TgcpConfig(PluginConfig):
     lambda_c: float = 0.5
     turning_steer: float = 0.1  # |trajectory steer| above this counts as turning
     action_estimate: str = "mean"  # point estimate of the Beta head: mean | mode
-    # trajectory controller (TCP's): PI on the speed the waypoints imply, pure pursuit
+    # waypoint controller: PI on the speed the waypoints imply, pure pursuit (TCP's brake rules)
     brake_speed: float = 0.4  # [m/s] waypoint speed below which it brakes
     brake_ratio: float = 1.1  # brake when speed > brake_ratio * waypoint speed
     speed: SpeedGains = field(default_factory=SpeedGains)

@@ -1,4 +1,4 @@
-"""TCP's controller and branch fusion: waypoints -> command, Beta point estimate -> command,
+"""The waypoint controller and TCP's branch fusion: waypoints -> command, Beta estimate -> command,
 and the situation-dependent blend of the two (Wu et al. 2022, as the paper's TGCP)."""
 
 from __future__ import annotations
@@ -47,9 +47,12 @@ def fuse(traj: BranchCommand, ctrl: BranchCommand, trust_ctrl: bool, lambda_c: f
 
 
 class TrajectoryController:
-    """TCP's waypoint controller: pure pursuit for the steer, PI on the speed the waypoints
-    imply for the throttle, a full brake where that speed is below ``brake_speed`` [m/s] or
-    the car is ``brake_ratio`` times faster.
+    """The waypoint controller, after TCP's: the speed the waypoints imply, PI on it for the
+    throttle, a full brake where it is below ``brake_speed`` [m/s] or the car is
+    ``brake_ratio`` times faster (TCP's rules); pure pursuit to the mean of the first two
+    waypoints for the steer. TCP steers with a PID on the bearing of a point ~4 m ahead,
+    about a third of pure pursuit's gain at 5 m/s: this steering tolerates about half the
+    dead time (docs/delay/README.md).
 
     Parameters
     ----------
