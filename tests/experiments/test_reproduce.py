@@ -72,12 +72,24 @@ def test_reproduce_writes_figures_tables_and_a_report_and_resumes(sandbox, capsy
         assert (out / name).is_file(), name
     report = (out / "REPORT.md").read_text()
     assert "| DTCP-1 | | not available | |" in report
+    assert "(δ = 7: `delay.uplink=4`, `delay.downlink=3`" in report
     assert [line.split("|")[2].strip() for line in report.splitlines()
             if line.startswith("| BPG |")] == ["0", "10"]
     stamps = [p.stat().st_mtime_ns for p in records]
     assert main(argv) == 0
     assert [p.stat().st_mtime_ns for p in records] == stamps
     assert (out / "REPORT.md").read_text() == report
+
+
+def test_an_experiment_with_nothing_available_has_no_figure(sandbox, tmp_path) -> None:
+    registry.discover()
+    if "dtcp1" in registry.names("agent"):
+        pytest.skip("DTCP-1 exists: the selection experiment runs")
+    out = tmp_path / "rep"
+    assert main(["reproduce", "--only", "selection", "--out", str(out)]) == 0
+    report = (out / "REPORT.md").read_text()
+    assert "(no figure: nothing measured)" in report and "figures/selection" not in report
+    assert not (out / "figures").exists()
 
 
 def test_an_unknown_experiment_is_one_line(sandbox, capsys, tmp_path) -> None:

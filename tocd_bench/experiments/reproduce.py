@@ -143,7 +143,7 @@ def write_outputs(out: Path, chosen: Sequence[Experiment]) -> tuple[list[Path], 
         failed += sum(len(c.failed) for c in measured)
         ref = next((c for c in measured if e.reference and c.label == e.reference.label), None)
         lines = [c for c in measured if c is not ref]
-        if any(c.points for c in measured):
+        if any(c.points for c in measured):  # the report says so where none
             written += plot_curves(lines, ref, e.x_label, e.figure, e.x_log,
                                    out / "figures" / e.name, e.x_range)
         records = read_records([out / "runs" / e.name]) if (out / "runs" / e.name).is_dir() \
@@ -158,6 +158,7 @@ def write_outputs(out: Path, chosen: Sequence[Experiment]) -> tuple[list[Path], 
     verdicts = paper_claims.judge(
         [c for c in claims["claims"] if c["experiment"] in by_experiment], by_experiment)
     report = out / "REPORT.md"
+    out.mkdir(parents=True, exist_ok=True)  # nothing ran where nothing is available
     report.write_text("# Reproduction of the paper's experiments\n\n"
                       "Made by `tocd-bench reproduce`; each number is the mean driving score "
                       "of a point's episodes ± its 95 % half-width; `paper` is the paper's "
@@ -170,7 +171,10 @@ def _report_section(e: Experiment, measured: Sequence[Curve],
                     paper: dict[str, dict[Any, float]]) -> str:
     from tocd_bench.experiments.claims import ratio_at
 
-    rows = [f"## {e.name}: {e.figure}", "", f"![{e.name}](figures/{e.name}.png)", "",
+    drawn = any(c.points for c in measured)
+    rows = [f"## {e.name}: {e.figure}", "",
+            f"![{e.name}](figures/{e.name}.png)" if drawn else "(no figure: nothing measured)",
+            "",
             f"| series | {e.x_label} | DS | episodes | paper |",
             "| :--- | ---: | ---: | ---: | ---: |"]
     for c in measured:
