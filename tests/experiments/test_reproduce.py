@@ -82,9 +82,7 @@ def test_reproduce_writes_figures_tables_and_a_report_and_resumes(sandbox, capsy
 
 
 def test_an_experiment_with_nothing_available_has_no_figure(sandbox, tmp_path) -> None:
-    registry.discover()
-    if "dtcp1" in registry.names("agent"):
-        pytest.skip("DTCP-1 exists: the selection experiment runs")
+    sandbox.plugins.pop(("agent", "dtcp1"), None)  # whatever is registered, DTCP-1 is not
     out = tmp_path / "rep"
     assert main(["reproduce", "--only", "selection", "--out", str(out)]) == 0
     report = (out / "REPORT.md").read_text()

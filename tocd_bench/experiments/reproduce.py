@@ -198,8 +198,8 @@ def _report_section(e: Experiment, measured: Sequence[Curve],
         split = delay_split(7)
         rows += ["", f"A delay δ runs split over the link's two ways (δ = 7: "
                  f"`delay.uplink={split['uplink']}`, `delay.downlink={split['downlink']}`; "
-                 "`delay.*` overrides change it). Why this world's steering tolerates about "
-                 "half the delay CARLA's does: `docs/delay/README.md` in the repository."]
+                 "`delay.*` overrides change it). How much delay this world's steering "
+                 "tolerates, and why: `docs/delay/README.md` in the repository."]
     return "\n".join(rows) + "\n"
 
 

@@ -51,8 +51,8 @@ class TrajectoryController:
     throttle, a full brake where it is below ``brake_speed`` [m/s] or the car is
     ``brake_ratio`` times faster (TCP's rules); pure pursuit to the mean of the first two
     waypoints for the steer. TCP steers with a PID on the bearing of a point ~4 m ahead,
-    about a third of pure pursuit's gain at 5 m/s: this steering tolerates about half the
-    dead time (docs/delay/README.md).
+    about 0.4 of pure pursuit's gain at 5 m/s: this steering tolerates less dead time
+    (7.8 against 12.1 slots at 5 m/s, docs/delay/README.md).
 
     Parameters
     ----------
