@@ -102,3 +102,27 @@ def sample_latent(mean: torch.Tensor, log_var: torch.Tensor) -> torch.Tensor:
 def kl_to_standard_normal(mean: torch.Tensor, log_var: torch.Tensor) -> torch.Tensor:
     """KL(N(mean, var) || N(0, 1)) per real dimension [nats], averaged: a scalar."""
     return 0.5 * (mean.pow(2) + log_var.exp() - 1.0 - log_var).mean()
+
+
+def keep_strongest(x: torch.Tensor, selected: int) -> torch.Tensor:
+    """The paper's symbol selection: of each row's complex symbols ``[B, 2 l_z]`` keep the
+    ``selected`` (the paper's l) of largest energy |z_i|^2 and zero the rest (the edge
+    zero-fills what was not sent). Ties go to ``torch.topk``'s order."""
+    l_z = x.shape[1] // 2
+    if not 1 <= selected <= l_z:
+        raise ValueError(f"the selected symbols must be in 1..{l_z} (l_z), got {selected}")
+    if selected == l_z:
+        return x
+    pairs = x.view(x.shape[0], l_z, 2)
+    energy = pairs.pow(2).sum(dim=2)
+    kept = torch.zeros_like(energy, dtype=torch.bool)
+    kept.scatter_(1, energy.topk(selected, dim=1).indices, True)
+    return (pairs * kept[..., None]).view_as(x)
+
+
+def index_bits(l_z: int, selected: int) -> int:
+    """Bits that tell the edge which ``selected`` of ``l_z`` symbols were sent (the fewest
+    any code needs: ceil(log2 C(l_z, l))); the paper does not charge them to the channel."""
+    if not 0 < selected < l_z:
+        return 0
+    return math.ceil(math.log2(math.comb(l_z, selected)))

@@ -1,0 +1,55 @@
+"""DTCP's command rule: the paper's three cases, DTCP-5's, and l_p from the delay."""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+from tocd_bench_plugins.agents.dtcp.rules import PRESETS, PredictionRule, combine
+from tocd_bench_plugins.agents.tgcp.controller import BranchCommand
+
+# step k of each branch steers k / 10 (traj) and -k / 10 (ctrl): the step taken shows
+TRAJ = [BranchCommand(k / 10, 0.5, 0.0) for k in range(21)]
+CTRL = [BranchCommand(-k / 10 if k else 0.2, 0.1, 0.0) for k in range(21)]
+
+
+def test_turning_at_or_above_the_threshold_takes_the_predicted_step_trusting_the_trajectory(
+) -> None:
+    a = combine(TRAJ, CTRL, turning=True, delta=12, rule=PredictionRule(10), lambda_c=0.7)
+    assert a.steer == pytest.approx(0.7 * 1.2 + 0.3 * -1.2)  # step 12
+    assert a.throttle == pytest.approx(0.7 * 0.5 + 0.3 * 0.1)
+
+
+def test_turning_below_the_threshold_takes_step_zero_trusting_the_trajectory() -> None:
+    a = combine(TRAJ, CTRL, turning=True, delta=8, rule=PredictionRule(10), lambda_c=0.7)
+    assert a.steer == pytest.approx(0.7 * 0.0 + 0.3 * 0.2)
+
+
+def test_going_straight_takes_step_zero_trusting_the_control_branch() -> None:
+    a = combine(TRAJ, CTRL, turning=False, delta=16, rule=PredictionRule(10), lambda_c=0.7)
+    assert a.steer == pytest.approx(0.7 * 0.2 + 0.3 * 0.0)
+    assert a.throttle == pytest.approx(0.7 * 0.1 + 0.3 * 0.5)
+
+
+def test_dtcp5_predicts_going_straight_too() -> None:
+    rule = PRESETS["dtcp5"][1]
+    a = combine(TRAJ, CTRL, turning=False, delta=4, rule=rule, lambda_c=0.7)
+    assert a.steer == pytest.approx(0.7 * -0.4 + 0.3 * 0.4)
+
+
+def test_the_horizon_is_the_delay_capped_by_what_the_network_predicts() -> None:
+    rule = PredictionRule(delta_t=0)
+    assert [rule.horizons(d, True, 20) for d in (0, 3, 20, 25)] == [0, 3, 20, 20]
+    never = PRESETS["dtcp4"][1]
+    assert never.horizons(20, True, 20) == 0 and never.delta_t == math.inf
+    assert PRESETS["dtcp1"][1].horizons(9, True, 20) == 0
+    assert PRESETS["dtcp1"][1].horizons(10, True, 20) == 10
+    assert PRESETS["dtcp1"][1].horizons(10, False, 20) == 0
+    with pytest.raises(ValueError, match="cannot be negative"):
+        rule.horizons(-1, True, 20)
+
+
+def test_the_presets_are_the_papers() -> None:
+    assert {k: v[0] for k, v in PRESETS.items()} == {
+        "dtcp1": 1024, "dtcp2": 504, "dtcp3": 1024, "dtcp4": 1024, "dtcp5": 1024}
+    assert PRESETS["dtcp3"][1] == PredictionRule(0.0)
