@@ -104,20 +104,26 @@ def kl_to_standard_normal(mean: torch.Tensor, log_var: torch.Tensor) -> torch.Te
     return 0.5 * (mean.pow(2) + log_var.exp() - 1.0 - log_var).mean()
 
 
-def keep_strongest(x: torch.Tensor, selected: int) -> torch.Tensor:
-    """The paper's symbol selection: of each row's complex symbols ``[B, 2 l_z]`` keep the
-    ``selected`` (the paper's l) of largest energy |z_i|^2 and zero the rest (the edge
-    zero-fills what was not sent). Ties go to ``torch.topk``'s order."""
+def strongest(x: torch.Tensor, selected: int) -> torch.Tensor:
+    """The paper's symbol selection D_t: of each row's complex symbols ``[B, 2 l_z]`` the
+    indices ``[B, selected]`` (ascending) of the ``selected`` (the paper's l) of largest
+    energy |z_i|^2. Ties go to ``torch.topk``'s order."""
     l_z = x.shape[1] // 2
     if not 1 <= selected <= l_z:
         raise ValueError(f"the selected symbols must be in 1..{l_z} (l_z), got {selected}")
+    energy = x.view(x.shape[0], l_z, 2).pow(2).sum(dim=2)
+    return energy.topk(selected, dim=1).indices.sort(dim=1).values
+
+
+def keep_strongest(x: torch.Tensor, selected: int) -> torch.Tensor:
+    """``x`` ``[B, 2 l_z]`` with all but its :func:`strongest` symbols zeroed (what the edge
+    holds once it zero-fills what was not sent)."""
+    l_z = x.shape[1] // 2
     if selected == l_z:
         return x
-    pairs = x.view(x.shape[0], l_z, 2)
-    energy = pairs.pow(2).sum(dim=2)
-    kept = torch.zeros_like(energy, dtype=torch.bool)
-    kept.scatter_(1, energy.topk(selected, dim=1).indices, True)
-    return (pairs * kept[..., None]).view_as(x)
+    kept = torch.zeros(x.shape[0], l_z, dtype=torch.bool)
+    kept.scatter_(1, strongest(x, selected), True)
+    return (x.view(x.shape[0], l_z, 2) * kept[..., None]).view_as(x)
 
 
 def index_bits(l_z: int, selected: int) -> int:
@@ -126,3 +132,59 @@ def index_bits(l_z: int, selected: int) -> int:
     if not 0 < selected < l_z:
         return 0
     return math.ceil(math.log2(math.comb(l_z, selected)))
+
+
+def to_grid(x: torch.Tensor, cfg: JsccNetConfig) -> torch.Tensor:
+    """Reals ``[B, 2 l_z]`` -> the latent map ``[B, latent_channels, h, w]`` (zero-padded),
+    the layout the encoder's head wrote them in."""
+    h, w = cfg.grid()
+    cells = cfg.latent_channels() * h * w
+    return nn.functional.pad(x, (0, cells - x.shape[1])).view(-1, cfg.latent_channels(), h, w)
+
+
+class EdgeVib(nn.Module):
+    """The edge side of JSCC-VIB: received symbols and their CSI -> the Gaussian
+    p(z_hat | x) = N(f_mu, f_sigma^2 I) that the agent reads (paper Sec. IV).
+
+    Input
+    -----
+    received : [B, 2 l_z], float32
+        LMMSE-scaled received reals, zero where a symbol was not sent.
+    noise_var : [B, l_z], float32
+        Post-equalisation noise variance of each symbol (large where not sent).
+
+    Output
+    ------
+    mean, log_var : [B, latent_channels, h, w], float32 each (the latent map's layout).
+    """
+
+    def __init__(self, cfg: JsccNetConfig) -> None:
+        super().__init__()
+        self.cfg = cfg
+        c = cfg.latent_channels()
+        self.net = nn.Sequential(nn.Conv2d(2 * c, 2 * c, 3, padding=1), nn.PReLU(2 * c),
+                                 nn.Conv2d(2 * c, 2 * c, 1))
+
+    def forward(self, received: torch.Tensor, noise_var: torch.Tensor
+                ) -> tuple[torch.Tensor, torch.Tensor]:
+        csi = torch.log1p(noise_var).repeat_interleave(2, dim=1)
+        y = self.net(torch.cat([to_grid(received, self.cfg), to_grid(csi, self.cfg)], 1))
+        mean, log_var = y.chunk(2, dim=1)
+        return mean, log_var.clamp(-12.0, 6.0)
+
+
+class JsccVibNet(nn.Module):
+    """JSCC-VIB's two halves in one module: f_e on the vehicle, the VIB at the edge."""
+
+    def __init__(self, cfg: JsccNetConfig) -> None:
+        super().__init__()
+        self.cfg = cfg
+        self.encoder = JsccEncoder(cfg)
+        self.vib = EdgeVib(cfg)
+
+
+def send_strongest(z: torch.Tensor, selected: int) -> torch.Tensor:
+    """Normalised symbols ``[B, 2 l_z]`` -> :func:`keep_strongest`, scaled back to unit
+    average power over the symbols sent (the transmitter spends its power on those)."""
+    kept = keep_strongest(z, selected)
+    return kept * (selected / kept.pow(2).sum(dim=1, keepdim=True).clamp_min(1e-12)).sqrt()
