@@ -152,22 +152,28 @@ class TgcpNet(nn.Module):
             nn.Conv2d(cfg.channels[-1], cfg.spatial_channels, 1), nn.ReLU(inplace=True),
             nn.Flatten(), _mlp(cfg.spatial_channels * h * w, cfg.head_dim, n_facts))
 
-    def _encode(self, image: torch.Tensor, speed: torch.Tensor, command: torch.Tensor,
-                target_point: torch.Tensor) -> tuple[torch.Tensor, ...]:
-        """Checked inputs -> feature map, its mean, measurement embedding, scaled target."""
+    def _frame_features(self, image: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Checked frame -> feature map and its mean (what a subclass reading another input
+        than the camera frame replaces)."""
         cfg = self.cfg
         expected = (3, cfg.image_height, cfg.image_width)
         if image.dim() != 4 or tuple(image.shape[1:]) != expected:
             raise ValueError(f"image shape {tuple(image.shape)} != [B, {expected[0]}, "
                              f"{cfg.image_height}, {cfg.image_width}]")
+        return self.encoder(image.float() / 255.0 if image.dtype == torch.uint8
+                            else image.float())
+
+    def _encode(self, image: torch.Tensor, speed: torch.Tensor, command: torch.Tensor,
+                target_point: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        """Checked inputs -> feature map, its mean, measurement embedding, scaled target."""
+        cfg = self.cfg
         if command.dtype.is_floating_point:
             raise ValueError(f"command must be an integer tensor, got {command.dtype}")
         if bool(((command < 1) | (command > N_COMMANDS)).any()):
             raise ValueError(f"command values must be RoadOption 1..{N_COMMANDS}")
-        x = image.float() / 255.0 if image.dtype == torch.uint8 else image.float()
         speed = speed.float().reshape(-1)
         tp = target_point.float() / cfg.target_scale
-        fmap, pooled = self.encoder(x)
+        fmap, pooled = self._frame_features(image)
         meas = self.measurements(torch.cat(
             [speed[:, None] / cfg.speed_scale, F.one_hot(command - 1, N_COMMANDS).float(), tp], 1))
         return fmap, pooled, meas, tp
