@@ -13,27 +13,32 @@ TRAJ = [BranchCommand(k / 10, 0.5, 0.0) for k in range(21)]
 CTRL = [BranchCommand(-k / 10 if k else 0.2, 0.1, 0.0) for k in range(21)]
 
 
+def fused(turning: bool, delta: int, rule: PredictionRule):
+    return combine(TRAJ.__getitem__, CTRL.__getitem__, turning=turning, delta=delta, rule=rule,
+                   lambda_c=0.7, max_horizon=20)
+
+
 def test_turning_at_or_above_the_threshold_takes_the_predicted_step_trusting_the_trajectory(
 ) -> None:
-    a = combine(TRAJ, CTRL, turning=True, delta=12, rule=PredictionRule(10), lambda_c=0.7)
+    a = fused(True, 12, PredictionRule(10))
     assert a.steer == pytest.approx(0.7 * 1.2 + 0.3 * -1.2)  # step 12
     assert a.throttle == pytest.approx(0.7 * 0.5 + 0.3 * 0.1)
 
 
 def test_turning_below_the_threshold_takes_step_zero_trusting_the_trajectory() -> None:
-    a = combine(TRAJ, CTRL, turning=True, delta=8, rule=PredictionRule(10), lambda_c=0.7)
+    a = fused(True, 8, PredictionRule(10))
     assert a.steer == pytest.approx(0.7 * 0.0 + 0.3 * 0.2)
 
 
 def test_going_straight_takes_step_zero_trusting_the_control_branch() -> None:
-    a = combine(TRAJ, CTRL, turning=False, delta=16, rule=PredictionRule(10), lambda_c=0.7)
+    a = fused(False, 16, PredictionRule(10))
     assert a.steer == pytest.approx(0.7 * 0.2 + 0.3 * 0.0)
     assert a.throttle == pytest.approx(0.7 * 0.1 + 0.3 * 0.5)
 
 
 def test_dtcp5_predicts_going_straight_too() -> None:
     rule = PRESETS["dtcp5"][1]
-    a = combine(TRAJ, CTRL, turning=False, delta=4, rule=rule, lambda_c=0.7)
+    a = fused(False, 4, rule)
     assert a.steer == pytest.approx(0.7 * -0.4 + 0.3 * 0.4)
 
 

@@ -17,7 +17,7 @@ TGCP keeps). DTCP-5 predicts in every situation: the otherwise case takes step `
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable
 from dataclasses import dataclass
 
 from tocd_bench.contract import Action
@@ -61,21 +61,15 @@ PRESETS: dict[str, tuple[int, PredictionRule]] = {
 }
 
 
-def combine(traj: Sequence[BranchCommand], ctrl: Sequence[BranchCommand], turning: bool,
-            delta: int, rule: PredictionRule, lambda_c: float) -> Action:
-    """The executed command from both branches' per-step commands.
-
-    Input
-    -----
-    traj, ctrl : sequences of K + 1 commands, step 0 (the capture slot) .. K.
-    turning : whether the trajectory says the car is turning.
-    delta : the end-to-end delay the command faces [slots].
-    """
-    if len(traj) != len(ctrl) or not traj:
-        raise ValueError(f"both branches need the same steps, got {len(traj)} and {len(ctrl)}")
-    l_p = rule.horizons(delta, turning, len(traj) - 1)
+def combine(traj_at: Callable[[int], BranchCommand], ctrl_at: Callable[[int], BranchCommand],
+            turning: bool, delta: int, rule: PredictionRule, lambda_c: float,
+            max_horizon: int) -> Action:
+    """The executed command from both branches' commands for step k (``traj_at(k)``,
+    ``ctrl_at(k)``, k = 0 the capture slot .. ``max_horizon``), turning or not, facing
+    ``delta`` slots of delay."""
+    l_p = rule.horizons(delta, turning, max_horizon)
     if turning:
-        blended = traj[l_p].blend(ctrl[l_p], lambda_c)
+        blended = traj_at(l_p).blend(ctrl_at(l_p), lambda_c)
     else:
-        blended = ctrl[l_p].blend(traj[l_p], lambda_c)
+        blended = ctrl_at(l_p).blend(traj_at(l_p), lambda_c)
     return Action(blended.steer, blended.throttle, blended.brake).clipped()
