@@ -215,6 +215,10 @@ class TrainConfig:
     install: str | None = None  # also install the trained model here as a shipped
     # checkpoint (DEST.pt + DEST.json, the recipe with each dataset's manifest summary and
     # the chain of train.init recipes), keeping what the plugin needs to act
+    # where a joint training installs the checkpoints of the other plugins it trains
+    # (kind -> DEST.pt, e.g. {codec: PATH}); a kind it trains but that is not named here is
+    # installed beside train.install as <plugin>.pt
+    install_companions: dict[str, str] = field(default_factory=dict)
 
 
 @dataclass

@@ -54,3 +54,9 @@ class Trainable(abc.ABC):
         default all of them; a model with parts only training reads (auxiliary heads)
         leaves those out."""
         return meta, state
+
+    def companions(self, meta: dict[str, Any], state: dict[str, Any]
+                   ) -> dict[str, tuple[str, dict[str, Any], dict[str, Any]]]:
+        """The other plugins a joint training trains (a codec trained with its agent): kind
+        -> ``(plugin, meta, weights)`` of the checkpoint each installs; none by default."""
+        return {}

@@ -40,12 +40,22 @@ def with_datasets(recipe: dict[str, Any]) -> dict[str, Any]:
     return recipe
 
 
-def install(model: Path, dest: Path, trainable: Trainable) -> Path:
-    """Write ``dest`` (``.pt``) and its ``.json`` recipe from the trained ``model``."""
+def install(model: Path, dest: Path, trainable: Trainable,
+            companions: dict[str, str] | None = None) -> list[Path]:
+    """Write ``dest`` (``.pt``) and its ``.json`` recipe from the trained ``model``, and the
+    checkpoint of every other plugin it trained (:meth:`Trainable.companions`) at
+    ``companions[kind]``, else beside ``dest`` as ``<plugin>.pt``; returns the paths."""
     blob = checkpoint.load(model, trainable.kind, trainable.plugin, trainable.meta())
-    meta, state = trainable.acting(blob["meta"], blob["state_dict"])
     recipe = with_datasets(dict(blob["recipe"]))
-    checkpoint.save(dest, trainable.kind, trainable.plugin, meta, state, recipe)
-    atomic_write(dest.with_suffix(".json"),
-                 (json.dumps(recipe, indent=1, default=str) + "\n").encode())
-    return dest
+    parts = {trainable.kind: (trainable.plugin,
+                              *trainable.acting(blob["meta"], blob["state_dict"]))}
+    parts.update(trainable.companions(blob["meta"], blob["state_dict"]))
+    written = []
+    for kind, (plugin, meta, state) in parts.items():
+        path = dest if kind == trainable.kind else Path(
+            (companions or {}).get(kind) or dest.with_name(f"{plugin}.pt"))
+        checkpoint.save(path, kind, plugin, meta, state, recipe)
+        atomic_write(path.with_suffix(".json"),
+                     (json.dumps(recipe, indent=1, default=str) + "\n").encode())
+        written.append(path)
+    return written

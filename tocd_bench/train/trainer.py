@@ -491,7 +491,11 @@ def _train(cfg: DictConfig, job: Job) -> None:
     if tc.install:
         from tocd_bench.train.install import install
 
-        job.extra["installed"] = str(install(out / MODEL, Path(tc.install), trainable))
+        target, *others = install(out / MODEL, Path(tc.install), trainable,
+                                  tc.install_companions)
+        job.extra["installed"] = str(target)
+        if others:
+            job.extra["installed_companions"] = [str(p) for p in others]
     job.episodes.append(final)
     job.extra["training"] = {"target": tc.target, "out": str(out), "steps": trainer.step,
                              "wall_time_s": round(trainer.elapsed, 1),

@@ -9,7 +9,15 @@ from typing import Any
 
 import numpy as np
 
-from tocd_bench.contract import Action, Agent, EdgeObservation, Route, register_agent
+from tocd_bench.contract import (
+    Action,
+    Agent,
+    Channel,
+    EdgeObservation,
+    Plugin,
+    Route,
+    register_agent,
+)
 
 from ..tgcp.controller import BranchCommand, TrajectoryController, control_command
 from .config import DtcpConfig
@@ -158,3 +166,21 @@ class DtcpAgent(Agent):
         self.last_output = {"waypoints": waypoints, "delta": delta, "turning": turning,
                             "horizon": self.rule.horizons(delta, turning, self.horizon())}
         return Action(action.steer, min(action.throttle, self.cfg.max_throttle), action.brake)
+
+    def trainable(self, peers: dict[str, Plugin]) -> Any:
+        """Joint training with the ``jscc_vib`` codec over a noisy channel (:mod:`.training`)."""
+        from tocd_bench_plugins.codecs.jscc_vib import JsccVibCodec
+
+        from .training import DtcpTraining
+
+        codec, channel = peers.get("codec"), peers.get("channel")
+        if not isinstance(codec, JsccVibCodec):
+            name = getattr(getattr(codec, "cfg", None), "name", codec)
+            raise ValueError(f"agent dtcp trains jointly with its codec: add codec=jscc_vib "
+                             f"(not {name!r})")
+        if not isinstance(channel, Channel) or channel.noiseless or channel.at_snr(
+                codec.cfg.train_snr_db[0]) is None:
+            name = getattr(getattr(channel, "cfg", None), "name", channel)
+            raise ValueError(f"agent dtcp trains over a noisy channel with an snr_db, not "
+                             f"{name!r}: add channel=ofdm or channel=awgn")
+        return DtcpTraining(self.cfg, codec, channel)

@@ -1,0 +1,60 @@
+"""Joint training of JSCC-VIB and DTCP: the loss falls, both checkpoints install, and the
+pair they make drives; a wrong pairing for training is one line."""
+
+from __future__ import annotations
+
+import json
+
+from fixtures.tiny import CAMERA, FAST, H, W, curve_rows
+
+from tocd_bench.cli import main
+from tocd_bench.train import checkpoint
+
+# the tiny world's 48 x 96 frames: the JSCC grid is 3 x 6, so TGCP's heads need 4 stages
+PAIR = ["agent=dtcp", "codec=jscc_vib", "channel=awgn", f"codec.image_height={H}",
+        f"codec.image_width={W}", "codec.channels=[4,8,8,8]", "codec.l_z=64",
+        "codec.train_selected=[24,64]",
+        f"agent.net.image_height={H}", f"agent.net.image_width={W}",
+        "agent.net.channels=[8,16,16,16]", "agent.net.strides=[2,2,2,2]",
+        "agent.net.measurement_dim=16", "agent.net.feature_dim=32", "agent.net.head_dim=16"]
+
+
+def test_a_short_joint_training_lowers_the_loss_and_the_pair_drives(sandbox, data,
+                                                                     tmp_path) -> None:
+    out, agent_pt, codec_pt = tmp_path / "out", tmp_path / "dtcp.pt", tmp_path / "vib.pt"
+    assert main(["train", *PAIR, *FAST, f"train.data={data.train}",
+                 f"train.val_data={data.val}", "train.batch_size=8", "train.max_steps=60",
+                 "train.epochs=4", "train.lr=3e-3", "train.warmup_steps=5",
+                 "train.log_every=5", "train.val_every=30", f"train.out={out}",
+                 f"train.install={agent_pt}", f"+train.install_companions.codec={codec_pt}",
+                 f"hydra.run.dir={tmp_path / 'job'}"]) == 0
+    rows = [r for r in curve_rows(out) if r["split"] == "train"]
+    first, last = float(rows[0]["total"]), float(rows[-1]["total"])
+    assert last < first, (first, last)
+    assert "kl" in rows[-1]
+    assert checkpoint.load(codec_pt, "codec", "jscc_vib")["meta"]["l_z"] == 64
+    assert checkpoint.load(agent_pt, "agent", "dtcp")["meta"]["latent_grid"] == [3, 6]
+    run = ["run", "agent=dtcp", "codec=jscc_vib", "channel=awgn", *CAMERA,
+           f"agent.checkpoint={agent_pt}", f"codec.checkpoint={codec_pt}", "codec.l_z=64",
+           "codec.selected=24", "delay.uplink=3", "eval.towns=[test_town05]",
+           "eval.routes=[0]", "eval.weathers=[ClearNoon]", "eval.repetitions=1",
+           "loop.max_slots=8", "progress=false", f"hydra.run.dir={tmp_path / 'drive'}"]
+    assert main(run) == 0
+    record = json.loads((tmp_path / "drive" / "record.json").read_text())
+    assert record["status"] == "ok" and record["episodes"][0]["slots"] == 8
+    link = record["episodes"][0]["link"]
+    assert link["channel_uses_per_frame"] == 24  # the l strongest of 64 are sent
+
+
+def test_dtcp_trains_only_with_its_codec_over_a_noisy_channel(sandbox, capsys, data,
+                                                              tmp_path) -> None:
+    from conftest import one_line_error
+
+    base = ["train", *FAST, f"train.data={data.train}", "train.max_steps=1"]
+    err = one_line_error(capsys, [*base, *[a for a in PAIR if not a.startswith("codec")],
+                                  "codec=jscc_ae", "train.target=agent",
+                                  f"hydra.run.dir={tmp_path / 'a'}"])
+    assert "agent dtcp trains jointly with its codec: add codec=jscc_vib (not 'jscc_ae')" in err
+    err = one_line_error(capsys, [*base, *[a for a in PAIR if a != "channel=awgn"],
+                                  "channel=ideal", f"hydra.run.dir={tmp_path / 'b'}"])
+    assert "agent dtcp trains over a noisy channel with an snr_db, not 'ideal'" in err
