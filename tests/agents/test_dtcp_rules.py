@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 
 import pytest
-from tocd_bench_plugins.agents.dtcp.rules import PRESETS, PredictionRule, combine
+from tocd_bench_plugins.agents.dtcp.rules import PredictionRule, combine
 from tocd_bench_plugins.agents.tgcp.controller import BranchCommand
 
 # step k of each branch steers k / 10 (traj) and -k / 10 (ctrl): the step taken shows
@@ -37,7 +37,7 @@ def test_going_straight_takes_step_zero_trusting_the_control_branch() -> None:
 
 
 def test_dtcp5_predicts_going_straight_too() -> None:
-    rule = PRESETS["dtcp5"][1]
+    rule = PredictionRule(delta_t=0.0, predict_straight=True)
     a = fused(False, 4, rule)
     assert a.steer == pytest.approx(0.7 * -0.4 + 0.3 * 0.4)
 
@@ -45,16 +45,22 @@ def test_dtcp5_predicts_going_straight_too() -> None:
 def test_the_horizon_is_the_delay_capped_by_what_the_network_predicts() -> None:
     rule = PredictionRule(delta_t=0)
     assert [rule.horizons(d, True, 20) for d in (0, 3, 20, 25)] == [0, 3, 20, 20]
-    never = PRESETS["dtcp4"][1]
-    assert never.horizons(20, True, 20) == 0 and never.delta_t == math.inf
-    assert PRESETS["dtcp1"][1].horizons(9, True, 20) == 0
-    assert PRESETS["dtcp1"][1].horizons(10, True, 20) == 10
-    assert PRESETS["dtcp1"][1].horizons(10, False, 20) == 0
+    assert PredictionRule(delta_t=math.inf).horizons(20, True, 20) == 0
+    dtcp1 = PredictionRule(delta_t=10.0)
+    assert dtcp1.horizons(9, True, 20) == 0
+    assert dtcp1.horizons(10, True, 20) == 10
+    assert dtcp1.horizons(10, False, 20) == 0
     with pytest.raises(ValueError, match="cannot be negative"):
         rule.horizons(-1, True, 20)
 
 
-def test_the_presets_are_the_papers() -> None:
-    assert {k: v[0] for k, v in PRESETS.items()} == {
-        "dtcp1": 1024, "dtcp2": 504, "dtcp3": 1024, "dtcp4": 1024, "dtcp5": 1024}
-    assert PRESETS["dtcp3"][1] == PredictionRule(0.0)
+@pytest.mark.parametrize(("preset", "selected", "delta_t", "straight"), [
+    ("dtcp1", 1024, 10.0, False), ("dtcp2", 504, 10.0, False), ("dtcp3", 1024, 0.0, False),
+    ("dtcp4", 1024, math.inf, False), ("dtcp5", 1024, 0.0, True)])
+def test_a_preset_sets_the_papers_symbols_and_rule(preset, selected, delta_t, straight) -> None:
+    from tocd_bench.jobs import hydra_app
+
+    cfg = hydra_app.compose([f"+preset={preset}"])
+    assert (cfg.codec.name, cfg.agent.name) == ("jscc_vib", "dtcp")
+    assert (cfg.codec.selected, cfg.agent.delta_t, cfg.agent.predict_straight) == (
+        selected, delta_t, straight)

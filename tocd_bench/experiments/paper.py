@@ -24,8 +24,8 @@ PAPER_RATIOS = {"jpeg": 0.232, "jpeg2000": 0.251, "bpg": 0.183}  # paper, Sec. "
 # fading channel": where each classical codec drives above 90
 CLASSICAL = {"jpeg": "JPEG", "jpeg2000": "JPEG2000", "bpg": "BPG"}
 RECONSTRUCTION_JSCC = {"jscc_ae": "JSCC-AE", "jscc_vae": "JSCC-VAE"}
-DTCP = {f"dtcp{i}": f"DTCP-{i}" for i in range(1, 6)}
-VIB = ("codec=jscc_vib",)
+DTCP = {f"dtcp{i}": f"DTCP-{i}" for i in range(1, 6)}  # presets (config/preset/)
+PAIR = (("codec", "jscc_vib"), ("agent", "dtcp"))  # what a DTCP preset runs
 
 
 @dataclass(frozen=True)
@@ -116,6 +116,12 @@ def _series(label: str, fixed: Sequence[str], key: str, values: Sequence[Any]) -
     return Series(label, tuple(fixed), key, tuple(values), _needs(fixed))
 
 
+def _dtcp(preset: str, key: str, values: Sequence[Any], label: str | None = None,
+          extra: Sequence[str] = ()) -> Series:
+    return Series(label or DTCP[preset], (f"+preset={preset}", *extra), key, tuple(values),
+                  PAIR)
+
+
 def delay_split(delta: int) -> dict[str, int]:
     """The preset's split of an end-to-end delay [slots] over the link's two ways."""
     return {"uplink": delta - delta // 2, "downlink": delta // 2}
@@ -195,7 +201,7 @@ def experiments(scale: str) -> list[Experiment]:
         (*[_series(label, [f"codec={name}"], "codec.target_ratio", g.ratios[name])
            for name, label in classical],
          *jscc_points,
-         _series("DTCP-1", [*VIB, "agent=dtcp1"], "channel.snr_db", (20.0,))),
+         _dtcp("dtcp1", "channel.snr_db", (20.0,))),
         x_log=True, x_range=(min(ratios) / 2, max(ratios)),  # JSCC points sit below the grid
     )
     snr = Experiment(
@@ -205,7 +211,7 @@ def experiments(scale: str) -> list[Experiment]:
            if name in g.snr_codecs],
          *[_series(label, [f"codec={name}"], "channel.snr_db", g.snrs)
            for name, label in RECONSTRUCTION_JSCC.items() if name in g.snr_codecs],
-         _series("DTCP-1", [*VIB, "agent=dtcp1"], "channel.snr_db", g.snrs)),
+         _dtcp("dtcp1", "channel.snr_db", g.snrs)),
         reference=_series("TGCP, raw frames, ideal link", ["codec=raw", "channel=ideal"],
                           "delay.uplink", (0,)),
         x_range=(min(full.snrs), max(full.snrs)),
@@ -213,17 +219,16 @@ def experiments(scale: str) -> list[Experiment]:
     selection = Experiment(
         "selection", "DS against the JSCC symbols selected, OFDM at 20 dB",
         "selected JSCC symbols l", _config("codec.selected"),
-        (_series("DTCP-1", [*VIB, "agent=dtcp1"], "codec.selected", g.selected),),
+        (_dtcp("dtcp1", "codec.selected", g.selected),),
         x_range=(min(full.selected), max(full.selected)),
     )
     deltas = [delay_split(d) for d in g.deltas]
     delay = Experiment(
         "delay", "DS against the end-to-end delay, OFDM at 20 dB", "delay delta [slots]",
         _total_delay,
-        (*[_series(label, [*VIB, f"agent={name}"], "delay", deltas)
-           for name, label in DTCP.items()],
-         *[_series(f"DTCP-1, delta_T={t}", [*VIB, "agent=dtcp1", f"agent.delta_t={t}"],
-                   "delay", deltas) for t in g.thresholds],
+        (*[_dtcp(preset, "delay", deltas) for preset in DTCP],
+         *[_dtcp("dtcp1", "delay", deltas, f"DTCP-1, delta_T={t}", [f"agent.delta_t={t}"])
+           for t in g.thresholds],
          _series("BPG", ["codec=bpg", f"codec.target_ratio={PAPER_RATIOS['bpg']}", "agent=tgcp"],
                  "delay", deltas)),
         x_range=(min(full.deltas), max(full.deltas)),

@@ -18,6 +18,10 @@ class DtcpConfig(TgcpConfig):
     # predicted commands when turning and the delay is >= delta_t [slots]; .inf: never
     delta_t: float = 10.0
     predict_straight: bool = False  # predicted commands going straight too (DTCP-5)
+    # training's warm starts (recorded in the recipe): a TGCP checkpoint for everything but
+    # the front end, a JSCC-AE checkpoint for the vehicle's encoder; null: from scratch
+    init_tgcp: str | None = None
+    init_jscc: str | None = None
 
     def validate_rule(self) -> None:
         if not self.delta_t >= 0:  # .inf passes, NaN does not

@@ -16,7 +16,6 @@ TGCP keeps). DTCP-5 predicts in every situation: the otherwise case takes step `
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
 from dataclasses import dataclass
 
@@ -48,17 +47,6 @@ class PredictionRule:
             raise ValueError(f"a delay cannot be negative, got {delta}")
         predicts = (turning or self.predict_straight) and delta >= self.delta_t
         return min(delta, max_horizon) if predicts else 0
-
-
-#: the paper's five configurations (Sec. "Compensate Perceived E2E Delay"): the selected
-#: symbols l and the rule; DTCP-4 never predicts, DTCP-5 always does
-PRESETS: dict[str, tuple[int, PredictionRule]] = {
-    "dtcp1": (1024, PredictionRule(delta_t=10.0)),
-    "dtcp2": (504, PredictionRule(delta_t=10.0)),
-    "dtcp3": (1024, PredictionRule(delta_t=0.0)),
-    "dtcp4": (1024, PredictionRule(delta_t=math.inf)),
-    "dtcp5": (1024, PredictionRule(delta_t=0.0, predict_straight=True)),
-}
 
 
 def combine(traj_at: Callable[[int], BranchCommand], ctrl_at: Callable[[int], BranchCommand],

@@ -56,9 +56,26 @@ class DtcpTraining(TgcpTraining):
         from .network import DtcpNet
 
         jscc = self.codec.net_config()
-        return nn.ModuleDict({"codec": JsccVibNet(jscc),
-                              "agent": DtcpNet(self.cfg.net, jscc.latent_channels(),
-                                               jscc.grid())})
+        model = nn.ModuleDict({"codec": JsccVibNet(jscc),
+                               "agent": DtcpNet(self.cfg.net, jscc.latent_channels(),
+                                                jscc.grid())})
+        self._warm_start(model)
+        return model
+
+    def _warm_start(self, model: Any) -> None:
+        """TGCP's weights into everything of DTCP but its front end (``init_tgcp``), and
+        JSCC-AE's encoder into the vehicle's (``init_jscc``): the same shapes, or one line."""
+        from tocd_bench.train import checkpoint
+
+        if self.cfg.init_tgcp is not None:
+            state = checkpoint.load(self.cfg.init_tgcp, "agent", "tgcp")["state_dict"]
+            _load_part(model["agent"], self.cfg.init_tgcp, "tgcp", {
+                k: v for k, v in state.items()
+                if not k.startswith(("encoder.", "affordance_head."))})
+        if self.cfg.init_jscc is not None:
+            state = checkpoint.load(self.cfg.init_jscc, "codec", "jscc_ae")["state_dict"]
+            _load_part(model["codec"].encoder, self.cfg.init_jscc, "jscc_ae", {
+                k[len("encoder."):]: v for k, v in state.items() if k.startswith("encoder.")})
 
     def meta(self) -> dict[str, Any]:
         jscc = self.codec.net_config()
@@ -144,3 +161,12 @@ class DtcpTraining(TgcpTraining):
         terms = {f"total_{name}": r["total"] for name, r in runs.items()}
         terms["total"] = torch.stack(list(terms.values())).mean()
         return terms
+
+
+def _load_part(part: Any, path: str, plugin: str, state: dict[str, Any]) -> None:
+    own = part.state_dict()
+    wrong = [k for k, v in state.items() if k not in own or own[k].shape != v.shape]
+    if wrong:
+        raise ValueError(f"{path} does not fit: {wrong[0]} differs; a warm start needs the "
+                         f"same {plugin} network sizes")
+    part.load_state_dict(state, strict=False)
