@@ -4,7 +4,7 @@ On the vehicle, the same encoder f_e as JSCC-AE and JSCC-VAE maps the frame to `
 symbols at unit average power; the ``selected`` strongest (|z_i|^2, the paper's l) are
 sent, at unit average power over those sent, straight to the channel (no bits, no FEC).
 The indices of the sent symbols are side information the paper does not charge to the
-channel: ``Payload.meta["index_bits"]`` says how many bits they take.
+channel: ``Payload.meta["side_bits"]`` says how many bits they take.
 
 At the edge the symbols are zero-filled back to ``l_z``, shrunk by their known noise
 (LMMSE, as the other JSCC codecs) and the VIB's f_mu, f_sigma turn them and their CSI
@@ -52,7 +52,8 @@ class JsccVibCodec(JsccCodec):
     Output
     ------
     Payload.symbols ``[l]`` complex64, (1/selected) sum |z_i|^2 = 1;
-    ``meta["index"]`` ``[l]`` int64 positions in 0..l_z-1, ``meta["index_bits"]``.
+    ``meta["index"]`` ``[l]`` int64 positions in 0..l_z-1, ``meta["side_bits"]`` the
+    bits they take.
     The edge decodes ``Decoded.latent`` ``[latent_channels, h, w]`` float32.
     """
 
@@ -114,7 +115,7 @@ class JsccVibCodec(JsccCodec):
             index = strongest(z, self.selected)[0].numpy()
             sent = to_complex(send_strongest(z, self.selected).numpy())[0]
         return Payload(symbols=sent[index], meta={
-            "index": index, "index_bits": index_bits(self.cfg.l_z, self.selected)})
+            "index": index, "side_bits": index_bits(self.cfg.l_z, self.selected)})
 
     def decode(self, payload: Payload, csi: ChannelOutput | None) -> Decoded:
         """Received symbols (+ their noise variance) -> ``Decoded.latent``, the VIB's mean."""

@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 
 from fixtures.tiny import CAMERA, FAST, H, W, curve_rows
+from tocd_bench_plugins.codecs._jscc_net import index_bits
 
 from tocd_bench.cli import main
 from tocd_bench.train import checkpoint
@@ -44,6 +45,15 @@ def test_a_short_joint_training_lowers_the_loss_and_the_pair_drives(sandbox, dat
     assert record["status"] == "ok" and record["episodes"][0]["slots"] == 8
     link = record["episodes"][0]["link"]
     assert link["channel_uses_per_frame"] == 24  # the l strongest of 64 are sent
+    assert link["side_bits_per_frame"] == index_bits(64, 24)  # reported, not sent
+    # link level: what it can say of a latent (no image: no PSNR)
+    assert main(["link", "codec=jscc_vib", "channel=awgn", *CAMERA, "codec.l_z=64",
+                 "codec.selected=24", f"codec.checkpoint={codec_pt}", "frames.per_weather=2",
+                 "frames.towns=[test_town05]", "frames.weathers=[ClearNoon]", "frames.every=5",
+                 "progress=false", f"hydra.run.dir={tmp_path / 'link'}"]) == 0
+    (row,) = json.loads((tmp_path / "link" / "record.json").read_text())["episodes"]
+    assert row["psnr"] is None and row["ratio"] == 24 / (H * W * 3)
+    assert row["side_bits_per_frame"] == index_bits(64, 24) and row["frame_failure_rate"] == 0
 
 
 def test_dtcp_trains_only_with_its_codec_over_a_noisy_channel(sandbox, capsys, data,

@@ -41,9 +41,9 @@ def test_it_sends_the_strongest_symbols_at_unit_power_with_their_indices(tmp_pat
     assert payload.symbols.shape == (24,) and index.shape == (24,)
     assert np.all(np.diff(index) > 0) and index.max() < 64
     assert np.mean(np.abs(payload.symbols) ** 2) == pytest.approx(1.0, rel=1e-5)
-    assert payload.meta["index_bits"] == index_bits(64, 24) > 0
+    assert payload.meta["side_bits"] == index_bits(64, 24) > 0
     full = codec_with_weights(tmp_path, selected=64).encode(frame())
-    assert full.meta["index"].tolist() == list(range(64)) and full.meta["index_bits"] == 0
+    assert full.meta["index"].tolist() == list(range(64)) and full.meta["side_bits"] == 0
     energy = np.abs(full.symbols) ** 2  # the 24 sent are the 24 strongest of the 64
     assert energy[index].min() >= np.delete(energy, index).max()
 

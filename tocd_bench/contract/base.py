@@ -352,7 +352,10 @@ class Payload:
     symbols : numpy.ndarray | None
         ``[l_z]`` complex64 channel symbols, average power <= 1.
     meta : dict
-        Codec side information assumed to arrive losslessly (e.g. image shape).
+        Codec side information assumed to arrive losslessly (e.g. image shape). Its
+        ``side_bits`` (int), where a codec sets it, is how many bits that side information
+        would take (JSCC-VIB's symbol indices): records report it per frame, the channel
+        does not carry it.
     """
 
     data: bytes | None = None

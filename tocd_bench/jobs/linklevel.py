@@ -304,9 +304,6 @@ def _link(cfg: DictConfig, job: Job) -> None:
     fc = to_dataclass(FramesConfig, cfg.frames)
     built = build_plugins(cfg, job)
     codec, channel, names = built["codec"], built["channel"], job.choices
-    if codec.delivers != "image":
-        raise ValueError(f"the link-level mode scores images; codec {names['codec']!r} "
-                         f"delivers {codec.delivers}")
     link = DigitalLink(to_dataclass(LinkConfig, cfg.link))
     transport = Transport(codec, channel, link, names)
     world = built["world"]
@@ -343,6 +340,7 @@ def _measure(
     psnrs, ssims = [], []  # per frame; NaN where nothing is shown (skip)
     ratio, lost, decode_failed, block_errors, blocks, quality = [], [], [], [], [], []
     damaged = []  # decoded from a stream the decoder found damaged
+    side_bits: list[int] = []  # per frame, for codecs that report side information
     for seg in segments:
         held: np.ndarray | None = None  # last decoded frame of this drive
         for image in seg.images:
@@ -351,10 +349,15 @@ def _measure(
                 stage_s[stage] += seconds
             t0 = time.perf_counter()
             decoded = sent.decoded.image
-            # a decoder that returns another shape has failed too
-            ok = sent.decoded.ok and decoded is not None and decoded.shape == image.shape
+            # a decoder that returns another shape has failed too; a latent has no pixels
+            # to score, only whether it arrived
+            ok = sent.decoded.ok and (
+                sent.decoded.latent is not None if codec.delivers == "latent"
+                else decoded is not None and decoded.shape == image.shape)
             shown: np.ndarray | None
-            if ok:
+            if codec.delivers == "latent":
+                shown = None
+            elif ok:
                 shown = held = decoded
             elif policy == "hold" and held is not None:
                 shown = held
@@ -373,7 +376,10 @@ def _measure(
             block_errors.append(sent.block_errors)
             if "quality" in sent.meta:
                 quality.append(float(sent.meta["quality"]))
-            on_frame(f"{psnrs[-1]:5.1f} dB" if shown is not None else "lost")
+            if "side_bits" in sent.meta:
+                side_bits.append(int(sent.meta["side_bits"]))
+            on_frame(f"{psnrs[-1]:5.1f} dB" if shown is not None else
+                     "lost" if not ok else "latent")
     n = len(ratio)
     n_blocks = int(np.sum(blocks))
     row: dict[str, Any] = {
@@ -395,6 +401,7 @@ def _measure(
                    "block_errors": int(np.sum(block_errors))},
         "wall_time_s": time.perf_counter() - started,
         "timing_ms_per_frame": {k: 1e3 * v / max(n, 1) for k, v in stage_s.items()},
+        **({"side_bits_per_frame": float(np.mean(side_bits))} if side_bits else {}),
     }
     series = {"psnr": np.asarray(psnrs, np.float32), "ssim": np.asarray(ssims, np.float32),
               "ratio": np.asarray(ratio, np.float32), "lost": np.asarray(lost, np.uint8),

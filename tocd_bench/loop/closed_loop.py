@@ -99,6 +99,7 @@ class EpisodeStats:
     block_errors: int = 0
     channel_uses: list[int] = field(default_factory=list)  # per frame [symbols]
     quality: list[float] = field(default_factory=list)  # per frame, for codecs that report it
+    side_bits: list[int] = field(default_factory=list)  # per frame, for codecs that report it
     staleness_sum: int = 0
     idle_slots: int = 0
     stage_s: dict[str, float] = field(default_factory=lambda: dict.fromkeys(STAGES, 0.0))
@@ -167,6 +168,8 @@ class ClosedLoop:
         sent = self.transport.send(image)
         if "quality" in sent.meta:
             stats.quality.append(float(sent.meta["quality"]))
+        if "side_bits" in sent.meta:
+            stats.side_bits.append(int(sent.meta["side_bits"]))
         stats.channel_uses.append(sent.channel_uses)
         stats.blocks += sent.blocks
         stats.block_errors += sent.block_errors
@@ -310,6 +313,8 @@ class ClosedLoop:
                 "bandwidth_ratio_max": float(ratio.max()),
                 "mean_staleness_slots": stats.staleness_sum / max(slot - stats.idle_slots, 1),
                 "idle_slots": stats.idle_slots,
+                **({"side_bits_per_frame": float(np.mean(stats.side_bits))}
+                   if stats.side_bits else {}),
             },
             "timing_ms_per_slot": {k: 1e3 * v / max(slot, 1) for k, v in stats.stage_s.items()},
             # per-frame series; the runner stores them beside the record, not in it
