@@ -6,7 +6,7 @@
 #   bash scripts/recipes/train_jscc.sh [jscc_ae|jscc_vae ...]   # 19 (AE) and 22 (VAE) min on 2 cores
 set -euo pipefail
 cd "$(dirname "$0")/../.."
-bash scripts/recipes/collect_expert_data.sh
+bash scripts/recipes/collect_expert_data.sh train val
 mkdir -p docs/jscc
 for codec in "${@:-jscc_ae jscc_vae}"; do
   for name in $codec; do

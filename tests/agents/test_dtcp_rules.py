@@ -64,3 +64,11 @@ def test_a_preset_sets_the_papers_symbols_and_rule(preset, selected, delta_t, st
     assert (cfg.codec.name, cfg.agent.name) == ("jscc_vib", "dtcp")
     assert (cfg.codec.selected, cfg.agent.delta_t, cfg.agent.predict_straight) == (
         selected, delta_t, straight)
+
+
+def test_tocd_bench_plugins_lists_the_presets() -> None:
+    from tocd_bench.cli.plugins import presets
+
+    listed = {p["name"]: p["summary"] for p in presets()}
+    assert list(listed) == ["dtcp1", "dtcp2", "dtcp3", "dtcp4", "dtcp5"]
+    assert "504 strongest" in listed["dtcp2"] and "never a predicted" in listed["dtcp4"]

@@ -3,6 +3,7 @@ reproduction that writes its figures, tables and report and resumes."""
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import pytest
@@ -43,23 +44,22 @@ def test_series_of_missing_plugins_are_not_available() -> None:
         for s in e.series:
             expected = all(n in registry.names(k) for k, n in s.needs)
             assert available(s, registry.names) == expected
-            if "agent=dtcp1" in s.fixed and "dtcp1" not in registry.names("agent"):
-                assert not available(s, registry.names)
     with pytest.raises(ValueError, match="unknown scale 'huge'; choose from quick, paper"):
         experiments("huge")
 
 
 def test_reproduce_writes_figures_tables_and_a_report_and_resumes(sandbox, capsys,
                                                                  tmp_path) -> None:
-    """The delay experiment at quick scale, cut to 3 slots an episode: the
-    BPG curve runs as a sweep, the DTCP curves are listed as not available; run again,
-    it drives nothing and writes the same report."""
+    """The delay experiment at quick scale, cut to 3 slots an episode, where DTCP is not
+    registered: the BPG curve runs as a sweep, the DTCP curves are listed as not available;
+    run again, it drives nothing and writes the same report."""
+    sandbox.plugins.pop(("agent", "dtcp"))
     out = tmp_path / "rep"
     argv = ["reproduce", "--scale", "quick", "--only", "delay", "--out", str(out),
             "loop.max_slots=3", "progress=false"]
     assert main(argv) == 0
     captured = capsys.readouterr()
-    assert "delay / DTCP-1: not available (codec jscc_vib, agent dtcp1 not registered)" \
+    assert "delay / DTCP-1: not available (codec jscc_vib, agent dtcp not registered)" \
         in captured.err
     assert "[0/2 points, 0/16 episodes] delay / BPG: 2 points" in captured.err  # 8 sections
     assert "[2/2 points, 16/16 episodes] done in" in captured.err
@@ -82,14 +82,27 @@ def test_reproduce_writes_figures_tables_and_a_report_and_resumes(sandbox, capsy
 
 
 def test_an_experiment_with_nothing_available_has_no_figure(sandbox, tmp_path) -> None:
-    registry.discover()
-    if "dtcp1" in registry.names("agent"):
-        pytest.skip("DTCP-1 exists: the selection experiment runs")
+    sandbox.plugins.pop(("agent", "dtcp"))
     out = tmp_path / "rep"
     assert main(["reproduce", "--only", "selection", "--out", str(out)]) == 0
     report = (out / "REPORT.md").read_text()
     assert "(no figure: nothing measured)" in report and "figures/selection" not in report
     assert not (out / "figures").exists()
+
+
+def test_the_dtcp_curves_run_through_their_presets(sandbox, tmp_path) -> None:
+    out = tmp_path / "rep"
+    assert main(["reproduce", "--only", "selection", "--out", str(out), "loop.max_slots=3",
+                 "progress=false"]) == 0
+    selection = next(e for e in experiments("quick") if e.name == "selection")
+    records = sorted(sweep_dir(out, selection, selection.series[0]).rglob("record.json"))
+    assert len(records) == 2
+    first = json.loads(records[0].read_text())
+    assert first["choices"]["agent"] == "dtcp" and first["choices"]["codec"] == "jscc_vib"
+    assert "+preset=dtcp1" in first["overrides"]
+    assert {json.loads(r.read_text())["config"]["codec"]["selected"] for r in records} == {
+        504, 1024}
+    assert (out / "figures" / "selection.png").is_file()
 
 
 def test_an_unknown_experiment_is_one_line(sandbox, capsys, tmp_path) -> None:

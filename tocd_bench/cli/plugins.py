@@ -101,6 +101,40 @@ def _print_rich(table_rows: list[dict[str, Any]]) -> None:
         console.print(table)
 
 
+def presets() -> list[dict[str, str]]:
+    """The presets ``+preset=NAME`` takes (``tocd_bench/config/preset``): ``name`` and
+    ``summary``, the file's comment up to its usage line."""
+    from importlib import resources
+
+    out = []
+    for entry in sorted(resources.files("tocd_bench.config.preset").iterdir(),
+                        key=lambda e: e.name):
+        if not entry.name.endswith(".yaml"):
+            continue
+        comment = []
+        for line in entry.read_text().splitlines():
+            if not line.startswith("#") or "+preset=" in line:
+                break
+            if not line.startswith("# @package"):
+                comment.append(line.lstrip("# ").strip())
+        out.append({"name": entry.name[:-len(".yaml")], "summary": " ".join(comment)})
+    return out
+
+
+def _print_presets() -> None:
+    from rich.console import Console
+    from rich.markup import escape
+    from rich.table import Table
+
+    table = Table(title="presets (+preset=NAME: plugins and settings in one override)",
+                  title_justify="left", expand=True)
+    table.add_column("name", style="bold", no_wrap=True)
+    table.add_column("what it sets", ratio=1, overflow="fold")
+    for p in presets():
+        table.add_row(escape(p["name"]), escape(p["summary"]))
+    Console().print(table)
+
+
 def _warn_empty_modules() -> None:
     from tocd_bench.contract import registry
 
@@ -137,4 +171,6 @@ def register(app: typer.Typer) -> None:
             print(json.dumps(table_rows, indent=2))
         else:
             _print_rich(table_rows)
+            if kind is None:
+                _print_presets()
         _warn_empty_modules()
