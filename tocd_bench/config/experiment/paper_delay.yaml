@@ -7,6 +7,8 @@
 # delta // 2 slots after it is sent. Override delay.* for another split. By hand:
 #   tocd-bench run -m +experiment=paper_delay codec=bpg codec.target_ratio=0.183 \
 #     agent=tgcp delay.uplink=1,2,3 delay.downlink=1
+#   tocd-bench run -m +experiment=paper_delay +preset=dtcp1,dtcp4 delay.uplink=10 \
+#     delay.downlink=10
 defaults:
   - override /eval: paper
   - override /channel: ofdm

@@ -1,8 +1,8 @@
 # @package _global_
 # Paper, Fig. "selected JSCC symbols": DTCP-1 on JSCC-VIB sending only its l highest-energy
 # symbols (l = 168, 336, ..., 1008 and all 1024), OFDM at 20 dB, on the paper's sections.
-# Its points need the jscc_vib codec and the dtcp1 agent; tocd-bench reproduce shows them
-# as not available until those plugins exist.
+# By hand (a +preset after the +experiment, whose choices it overrides):
+#   tocd-bench run -m +experiment=paper_selection +preset=dtcp1 codec.selected=168,504,1024
 defaults:
   - override /eval: paper
   - override /channel: ofdm
