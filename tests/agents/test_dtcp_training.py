@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import json
 
+import pytest
+from fixtures.sandbox import REPO
 from fixtures.tiny import CAMERA, FAST, H, W, curve_rows
 from tocd_bench_plugins.codecs._jscc_net import index_bits
 
@@ -68,3 +70,43 @@ def test_dtcp_trains_only_with_its_codec_over_a_noisy_channel(sandbox, capsys, d
     err = one_line_error(capsys, [*base, *[a for a in PAIR if a != "channel=awgn"],
                                   "channel=ideal", f"hydra.run.dir={tmp_path / 'b'}"])
     assert "agent dtcp trains over a noisy channel with an snr_db, not 'ideal'" in err
+
+
+def test_the_loss_adds_beta_times_the_vibs_kl(data) -> None:
+    import torch
+    from tocd_bench_plugins.agents.dtcp.config import DtcpConfig
+    from tocd_bench_plugins.agents.dtcp.training import DtcpTraining
+    from tocd_bench_plugins.agents.tgcp.config import TgcpNetConfig
+    from tocd_bench_plugins.channels.awgn import AwgnChannel, AwgnConfig
+    from tocd_bench_plugins.codecs.jscc_vib import JsccVibCodec, JsccVibConfig
+
+    from tocd_bench.data.dataset import Dataset
+
+    net = TgcpNetConfig(image_height=H, image_width=W, channels=(8, 16, 16, 16),
+                        strides=(2, 2, 2, 2), measurement_dim=16, feature_dim=32, head_dim=16)
+    batch = next(Dataset(data.train).batches(4))
+    totals = {}
+    for beta in (0.0, 1.0):
+        codec = JsccVibCodec(JsccVibConfig(name="jscc_vib", image_height=H, image_width=W,
+                                           channels=[4, 8, 8, 8], l_z=64, beta=beta))
+        training = DtcpTraining(DtcpConfig(name="dtcp", net=net), codec,
+                                AwgnChannel(AwgnConfig(name="awgn")))
+        torch.manual_seed(0)
+        model = training.model()
+        torch.manual_seed(1)
+        totals[beta] = training.loss(model, batch)
+    assert float(totals[0.0]["kl"]) > 0
+    assert float(totals[1.0]["total"] - totals[0.0]["total"]) == pytest.approx(
+        float(totals[0.0]["kl"]), rel=1e-4)
+
+
+def test_a_wrong_checkpoint_is_one_line(sandbox, capsys, tmp_path) -> None:
+    from conftest import one_line_error
+
+    tgcp = "plugins/agents/tgcp/checkpoints/tgcp.pt"
+    err = one_line_error(capsys, ["run", "+preset=dtcp1", f"agent.checkpoint={REPO / tgcp}",
+                                  "eval.towns=[test_town05]", "eval.routes=[0]",
+                                  "eval.weathers=[ClearNoon]", "eval.repetitions=1",
+                                  "loop.max_slots=2", "progress=false",
+                                  f"hydra.run.dir={tmp_path}"])
+    assert "tgcp" in err and "dtcp" in err, err
