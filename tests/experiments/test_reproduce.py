@@ -61,12 +61,12 @@ def test_reproduce_writes_figures_tables_and_a_report_and_resumes(sandbox, capsy
     captured = capsys.readouterr()
     assert "delay / DTCP-1: not available (codec jscc_vib, agent dtcp not registered)" \
         in captured.err
-    assert "[0/2 points, 0/16 episodes] delay / BPG: 2 points" in captured.err  # 8 sections
-    assert "[2/2 points, 16/16 episodes] done in" in captured.err
+    assert "[0/1 points, 0/8 episodes] delay / BPG: 1 points" in captured.err  # 8 sections
+    assert "[1/1 points, 8/8 episodes] done in" in captured.err
     delay = next(e for e in experiments("quick") if e.name == "delay")
     bpg = next(s for s in delay.series if s.label == "BPG")
     records = sorted(sweep_dir(out, delay, bpg).rglob("record.json"))
-    assert len(records) == len(bpg.values) == 2
+    assert len(records) == len(bpg.values) == 1
     for name in ("figures/delay.png", "figures/delay.pdf", "tables/delay.md",
                  "tables/delay.csv", "REPORT.md"):
         assert (out / name).is_file(), name
@@ -74,7 +74,7 @@ def test_reproduce_writes_figures_tables_and_a_report_and_resumes(sandbox, capsy
     assert "| DTCP-1 | | not available | |" in report
     assert "(δ = 7: `delay.uplink=4`, `delay.downlink=3`" in report
     assert [line.split("|")[2].strip() for line in report.splitlines()
-            if line.startswith("| BPG |")] == ["0", "10"]
+            if line.startswith("| BPG |")] == ["20"]
     stamps = [p.stat().st_mtime_ns for p in records]
     assert main(argv) == 0
     assert [p.stat().st_mtime_ns for p in records] == stamps
@@ -96,12 +96,11 @@ def test_the_dtcp_curves_run_through_their_presets(sandbox, tmp_path) -> None:
                  "progress=false"]) == 0
     selection = next(e for e in experiments("quick") if e.name == "selection")
     records = sorted(sweep_dir(out, selection, selection.series[0]).rglob("record.json"))
-    assert len(records) == 2
+    assert len(records) == 1
     first = json.loads(records[0].read_text())
     assert first["choices"]["agent"] == "dtcp" and first["choices"]["codec"] == "jscc_vib"
     assert "+preset=dtcp1" in first["overrides"]
-    assert {json.loads(r.read_text())["config"]["codec"]["selected"] for r in records} == {
-        504, 1024}
+    assert first["config"]["codec"]["selected"] == 504
     assert (out / "figures" / "selection.png").is_file()
 
 
@@ -124,16 +123,17 @@ def test_a_record_belongs_to_a_curve_only_at_one_of_its_values() -> None:
     bpg = next(s for s in by_name["delay"].series if s.label == "BPG")
     assert bpg.sweep()[-1] == ("hydra.sweep.subdir='uplink=${delay.uplink}_downlink="
                                "${delay.downlink}'")
-    assert bpg.measures({"delay": {"uplink": 5, "downlink": 5, "encode": 0}})
-    assert not bpg.measures({"delay": {"uplink": 5, "downlink": 4}})
+    assert bpg.measures({"delay": {"uplink": 10, "downlink": 10, "encode": 0}})
+    assert not bpg.measures({"delay": {"uplink": 10, "downlink": 9}})
 
 
 def test_a_failed_point_is_in_the_report_and_the_exit_code(sandbox, capsys, tmp_path) -> None:
+    sandbox.plugins.pop(("agent", "dtcp"))  # its curves take no codec.target_ratio
     out = tmp_path / "rep"
     argv = ["reproduce", "--only", "delay", "--out", str(out), "codec.target_ratio=0.001",
             "loop.max_slots=3", "eval.weathers=[ClearNoon]", "progress=false"]
     assert main(argv) == 1
-    assert "2 point(s) failed" in capsys.readouterr().err
+    assert "1 point(s) failed" in capsys.readouterr().err
     report = (out / "REPORT.md").read_text()
     assert report.count("| BPG | | failed: codec plugin 'bpg' raised ValueError: "
-                        "codec.target_ratio=0.001 is below what bpg can reach") == 2
+                        "codec.target_ratio=0.001 is below what bpg can reach") == 1

@@ -7,8 +7,9 @@ sweep run again resumes. A series whose plugins are not registered (the paper's 
 JSCC-VIB and DTCP, until they exist) is *not available*: listed, never run.
 
 ``paper`` scale is every point of the paper's figures on ``eval=paper`` (8 sections x 4
-weathers x 3 repetitions = 96 episodes a point); ``quick`` keeps a few points, one
-weather and one repetition (8 episodes a point), for a first look in about 15 minutes.
+weathers x 3 repetitions = 96 episodes a point); ``quick`` keeps a point or two of a few
+curves, one weather and one repetition (8 episodes a point), for a first look in about 15
+minutes.
 """
 
 from __future__ import annotations
@@ -155,6 +156,7 @@ class Grids:
     snr_codecs: tuple[str, ...] = (*CLASSICAL, *RECONSTRUCTION_JSCC)  # the SNR figure's
     selected: tuple[int, ...] = ()
     deltas: tuple[int, ...] = ()
+    delay_presets: tuple[str, ...] = tuple(DTCP)  # the delay figure's DTCP curves
     # DTCP-1's delay threshold delta_T [slots] besides the paper's 10, which it chose for
     # CARLA: this world's steering tolerates about 8 slots (bench/bench_delay_margin.py)
     thresholds: tuple[int, ...] = ()
@@ -174,14 +176,15 @@ GRIDS = {
         deltas=tuple(range(0, 21, 2)),
         thresholds=(4, 6),
     ),
-    # JPEG2000 and BPG cost ~40 ms a slot (2-3 encodes of ~20 ms to fit each frame),
-    # five times the rest of the loop: quick keeps them out of the SNR figure
+    # JPEG2000 and BPG cost ~40 ms a slot (2-3 encodes of ~20 ms to fit each frame), four
+    # times the rest of the loop: quick keeps one of them (BPG, the delay figure's baseline)
     "quick": Grids(
-        ratios={"jpeg": (0.1,), "jpeg2000": (0.03,), "bpg": (0.03,)},
+        ratios={"jpeg": (0.1,), "bpg": (0.03,)},
         snrs=(0.0,),
-        snr_codecs=("jpeg", *RECONSTRUCTION_JSCC),
-        selected=(504, 1024),
-        deltas=(0, 10),
+        snr_codecs=("jpeg", "jscc_ae"),
+        selected=(504,),
+        deltas=(20,),
+        delay_presets=("dtcp1", "dtcp4", "dtcp5"),
     ),
 }
 
@@ -199,7 +202,7 @@ def experiments(scale: str) -> list[Experiment]:
         "bandwidth", "DS against the bandwidth compression ratio, OFDM at 20 dB",
         "bandwidth compression ratio l_z / l_x (achieved)", _achieved_ratio,
         (*[_series(label, [f"codec={name}"], "codec.target_ratio", g.ratios[name])
-           for name, label in classical],
+           for name, label in classical if name in g.ratios],
          *jscc_points,
          _dtcp("dtcp1", "channel.snr_db", (20.0,))),
         x_log=True, x_range=(min(ratios) / 2, max(ratios)),  # JSCC points sit below the grid
@@ -226,7 +229,7 @@ def experiments(scale: str) -> list[Experiment]:
     delay = Experiment(
         "delay", "DS against the end-to-end delay, OFDM at 20 dB", "delay delta [slots]",
         _total_delay,
-        (*[_dtcp(preset, "delay", deltas) for preset in DTCP],
+        (*[_dtcp(preset, "delay", deltas) for preset in g.delay_presets],
          *[_dtcp("dtcp1", "delay", deltas, f"DTCP-1, delta_T={t}", [f"agent.delta_t={t}"])
            for t in g.thresholds],
          _series("BPG", ["codec=bpg", f"codec.target_ratio={PAPER_RATIOS['bpg']}", "agent=tgcp"],
