@@ -52,7 +52,7 @@ def test_the_delay_is_the_frames_age_plus_the_known_stages(tmp_path) -> None:
     assert always.last_output["delta"] == 7 + 3 + 1
     assert always.last_output["horizon"] == 11
     always.act(observation(now=30, captured=0, delay=Delay(uplink=30)))
-    assert always.last_output["horizon"] == always.horizon() == 20  # capped: 20 predicted
+    assert always.last_output["horizon"] == always.longest_horizon() == 20  # capped: 20 predicted
     never = agent(tmp_path, delta_t=math.inf)  # DTCP-4
     never.act(observation(now=12, captured=0, delay=Delay(uplink=12)))
     assert never.last_output["horizon"] == 0

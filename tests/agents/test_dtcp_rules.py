@@ -44,14 +44,14 @@ def test_dtcp5_predicts_going_straight_too() -> None:
 
 def test_the_horizon_is_the_delay_capped_by_what_the_network_predicts() -> None:
     rule = PredictionRule(delta_t=0)
-    assert [rule.horizons(d, True, 20) for d in (0, 3, 20, 25)] == [0, 3, 20, 20]
-    assert PredictionRule(delta_t=math.inf).horizons(20, True, 20) == 0
+    assert [rule.horizon(d, True, 20) for d in (0, 3, 20, 25)] == [0, 3, 20, 20]
+    assert PredictionRule(delta_t=math.inf).horizon(20, True, 20) == 0
     dtcp1 = PredictionRule(delta_t=10.0)
-    assert dtcp1.horizons(9, True, 20) == 0
-    assert dtcp1.horizons(10, True, 20) == 10
-    assert dtcp1.horizons(10, False, 20) == 0
+    assert dtcp1.horizon(9, True, 20) == 0
+    assert dtcp1.horizon(10, True, 20) == 10
+    assert dtcp1.horizon(10, False, 20) == 0
     with pytest.raises(ValueError, match="cannot be negative"):
-        rule.horizons(-1, True, 20)
+        rule.horizon(-1, True, 20)
 
 
 @pytest.mark.parametrize(("preset", "selected", "delta_t", "straight"), [

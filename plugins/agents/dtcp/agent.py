@@ -118,7 +118,7 @@ class DtcpAgent(Agent):
         assert self._controller is not None
         self._controller.reset()
 
-    def horizon(self) -> int:
+    def longest_horizon(self) -> int:
         """The longest step the network predicts commands for [slots after capture]."""
         return self._net.cfg.n_future_ctrl * self._strides["ctrl"]
 
@@ -162,9 +162,9 @@ class DtcpAgent(Agent):
 
         turning = abs(now_traj.steer) > self.cfg.turning_steer
         action = combine(traj_at, ctrl_at, turning, delta, self.rule, self.cfg.lambda_c,
-                         self.horizon())
+                         self.longest_horizon())
         self.last_output = {"waypoints": waypoints, "delta": delta, "turning": turning,
-                            "horizon": self.rule.horizons(delta, turning, self.horizon())}
+                            "horizon": self.rule.horizon(delta, turning, self.longest_horizon())}
         return Action(action.steer, min(action.throttle, self.cfg.max_throttle), action.brake)
 
     def trainable(self, peers: dict[str, Plugin]) -> Any:

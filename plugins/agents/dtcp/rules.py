@@ -40,7 +40,7 @@ class PredictionRule:
     delta_t: float = 10.0
     predict_straight: bool = False
 
-    def horizons(self, delta: int, turning: bool, max_horizon: int) -> int:
+    def horizon(self, delta: int, turning: bool, max_horizon: int) -> int:
         """Prediction horizon l_p [slots] of a command facing ``delta`` slots of delay,
         capped by the longest horizon the network predicts (``max_horizon``)."""
         if delta < 0:
@@ -55,7 +55,7 @@ def combine(traj_at: Callable[[int], BranchCommand], ctrl_at: Callable[[int], Br
     """The executed command from both branches' commands for step k (``traj_at(k)``,
     ``ctrl_at(k)``, k = 0 the capture slot .. ``max_horizon``), turning or not, facing
     ``delta`` slots of delay."""
-    l_p = rule.horizons(delta, turning, max_horizon)
+    l_p = rule.horizon(delta, turning, max_horizon)
     if turning:
         blended = traj_at(l_p).blend(ctrl_at(l_p), lambda_c)
     else:
