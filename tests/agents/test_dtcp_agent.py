@@ -88,3 +88,13 @@ def test_it_pairs_only_with_a_codec_that_delivers_a_latent(tmp_path) -> None:
 def test_a_wrong_rule_is_one_line() -> None:
     with pytest.raises(ValueError, match=r"agent.delta_t must be >= 0 slots"):
         DtcpAgent(DtcpConfig(name="dtcp", delta_t=-1.0))
+
+
+def test_the_optimised_network_acts_as_the_eager_one(tmp_path) -> None:
+    obs = observation(now=12, captured=0, delay=Delay(uplink=12))
+    fast, eager = agent(tmp_path, delta_t=0.0), agent(tmp_path, delta_t=0.0, optimize=False)
+    a, b = fast.act(obs), eager.act(obs)
+    assert fast.last_output["horizon"] == eager.last_output["horizon"]
+    assert np.allclose(fast.last_output["waypoints"], eager.last_output["waypoints"],
+                       atol=1e-4)
+    assert abs(a.steer - b.steer) < 1e-3 and abs(a.throttle - b.throttle) < 1e-3

@@ -75,6 +75,7 @@ class DtcpAgent(Agent):
         cfg.validate_rule()
         self.rule = PredictionRule(float(cfg.delta_t), bool(cfg.predict_straight))
         self._net: Any = None
+        self._acting: Any = None  # what act runs: the net, traced and optimised or eager
         self._controller: TrajectoryController | None = None
         self._strides: dict[str, int] = {}
         self.last_output: dict[str, Any] = {}
@@ -94,7 +95,8 @@ class DtcpAgent(Agent):
         from tocd_bench.train import checkpoint
 
         from ..tgcp.config import TgcpNetConfig
-        from .network import DtcpNet
+        from ..tgcp.network import traced
+        from .network import DtcpActing, DtcpNet
 
         def build(meta: dict[str, Any]) -> DtcpNet:
             self._strides.update(waypoint=int(meta["waypoint_stride"]),
@@ -107,6 +109,10 @@ class DtcpAgent(Agent):
         if self.cfg.threads is not None:
             torch.set_num_threads(int(self.cfg.threads))
         self._net = net.eval()
+        acting = DtcpActing(self._net).eval()
+        example = (torch.zeros(1, net.latent_channels, *net.cfg.feature_size()),
+                   torch.zeros(1), torch.full((1,), 4, dtype=torch.int64), torch.zeros(1, 2))
+        self._acting = traced(acting, example) if self.cfg.optimize else acting
         cfg = self.cfg
         self._controller = TrajectoryController(
             self.require_vehicle(), self.tau, self._strides["waypoint"] * self.tau, cfg.speed,
@@ -135,13 +141,13 @@ class DtcpAgent(Agent):
         m, d = obs.measurements, obs.delay
         delta = (obs.now - int(m.timestamp)) + d.agent + d.downlink + d.control
         with torch.inference_mode():
-            out = self._net(torch.from_numpy(np.asarray(obs.latent, np.float32))[None],
-                            torch.tensor([m.speed], dtype=torch.float32),
-                            torch.tensor([int(m.command)], dtype=torch.int64),
-                            torch.from_numpy(np.asarray(m.target_point, np.float32))[None])
-            ctrl = beta_to_action(out["alpha"][0], out["beta"][0],
-                                  self.cfg.action_estimate).numpy()  # [steps, 2]
-        waypoints = out["waypoints"][0].numpy()
+            waypoints, alpha, beta = self._acting(
+                torch.from_numpy(np.asarray(obs.latent, np.float32))[None],
+                torch.tensor([m.speed], dtype=torch.float32),
+                torch.tensor([int(m.command)], dtype=torch.int64),
+                torch.from_numpy(np.asarray(m.target_point, np.float32))[None])
+            ctrl = beta_to_action(alpha[0], beta[0], self.cfg.action_estimate).numpy()
+        waypoints = waypoints[0].numpy()  # ctrl: [steps, 2]
         stride_w, stride_c = self._strides["waypoint"], self._strides["ctrl"]
         controller = self._controller
         assert controller is not None

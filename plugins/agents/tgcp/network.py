@@ -250,18 +250,23 @@ def optimized_for_inference(net: TgcpNet, image_shape: tuple[int, int, int]) -> 
     constants, conv + ReLU fuse, the convs run as oneDNN kernels where torch has them. The
     same outputs to float rounding (about 1e-5 on the shipped checkpoint), in about 3/4 of
     the eager agent's time per slot at batch 1 (docs/learning)."""
-    import warnings
-
     example = (torch.zeros((1, *image_shape), dtype=torch.uint8), torch.zeros(1),
                torch.full((1,), N_COMMANDS, dtype=torch.int64), torch.zeros(1, 2))
+    return traced(ActingNet(net).eval(), example)
+
+
+def traced(module: nn.Module, example: tuple[torch.Tensor, ...]) -> nn.Module:
+    """``module`` (eval mode) traced on ``example``, frozen and optimised for inference."""
+    import warnings
+
     with warnings.catch_warnings(), torch.no_grad():
         # the input checks are Python branches the trace drops: the caller's inputs are valid
         warnings.simplefilter("ignore", torch.jit.TracerWarning)
         # torch 2.13 deprecates torch.jit for torch.compile, which needs a C++ toolchain and
         # compiles in every worker process; the pinned torch runs this pass, needing neither
         warnings.filterwarnings("ignore", r"`torch\.jit\.\w+` is deprecated", DeprecationWarning)
-        traced = torch.jit.trace(ActingNet(net).eval(), example, check_trace=False)
-        return torch.jit.optimize_for_inference(torch.jit.freeze(traced))
+        trace = torch.jit.trace(module, example, check_trace=False)
+        return torch.jit.optimize_for_inference(torch.jit.freeze(trace))
 
 
 def _beta_params(raw: torch.Tensor) -> torch.Tensor:
