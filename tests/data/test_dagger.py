@@ -65,5 +65,5 @@ def test_future_slots_fewer_than_every_learner_trains_on_is_refused_before_colle
     err = one_line_error(capsys, ["collect", *COLLECT, "collect.future_slots=3",
                                   f"collect.out={tmp_path / 'set'}", "hydra.run.dir=job"])
     assert ("collect.future_slots=3 is fewer future actions than any learning agent trains "
-            "on (tgcp: 20); set collect.future_slots>=20") in err
+            "on (dtcp: 20, tgcp: 20); set collect.future_slots>=20") in err
     assert not (tmp_path / "set").exists()
