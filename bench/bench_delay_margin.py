@@ -37,8 +37,8 @@ import sys
 from pathlib import Path
 
 import numpy as np
+from tocd_bench_plugins.agents._tcp.config import TgcpConfig
 from tocd_bench_plugins.agents.expert import ExpertConfig
-from tocd_bench_plugins.agents.tgcp.config import TgcpConfig
 from tocd_bench_plugins.worlds.pymunk_town.vehicle import VehicleParams
 
 from tocd_bench.contract import World

@@ -41,8 +41,8 @@ def _ms(samples: list[float]) -> tuple[float, float]:
 
 
 def inference(data: Dataset, checkpoint: str | None, threads: int, slots: int) -> None:
+    from tocd_bench_plugins.agents._tcp.network import TgcpNet
     from tocd_bench_plugins.agents.tgcp import TgcpNetConfig
-    from tocd_bench_plugins.agents.tgcp.network import TgcpNet
 
     from tocd_bench.train import checkpoint as ckpt
 
@@ -151,8 +151,8 @@ def main() -> None:
     for threads in (1, 2):
         inference(data, args.checkpoint, threads, args.slots)
     torch.set_num_threads(2)
+    from tocd_bench_plugins.agents._tcp.training import TgcpTraining
     from tocd_bench_plugins.agents.tgcp import TgcpConfig
-    from tocd_bench_plugins.agents.tgcp.training import TgcpTraining
 
     training_speed("tgcp", TgcpTraining(TgcpConfig()), data, args.steps, args.batch_size)
     reading(data, args.batch_size)

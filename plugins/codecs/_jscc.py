@@ -157,13 +157,17 @@ class JsccCodec(Codec):
         return to_uint8(image)
 
     def trainable(self, peers: dict[str, Plugin]) -> JsccTraining:
+        return JsccTraining(self, self.training_channel(peers))
+
+    def training_channel(self, peers: dict[str, Plugin]) -> Channel:
+        """The job's channel, which training draws SNRs of; one line if it has none."""
         channel = peers.get("channel")
         if not isinstance(channel, Channel) or channel.noiseless or channel.at_snr(
                 self.cfg.train_snr_db[0]) is None:
             name = getattr(getattr(channel, "cfg", None), "name", channel)
             raise ValueError(f"codec {self.cfg.name} trains over a noisy channel with an "
                              f"snr_db, not {name!r}: add channel=ofdm or channel=awgn")
-        return JsccTraining(self, channel)
+        return channel
 
 
 def check_snr_range(snr_db: list[float]) -> None:
@@ -175,6 +179,39 @@ def check_snr_range(snr_db: list[float]) -> None:
 def to_uint8(image: Any) -> np.ndarray:
     """``[B, 3, H, W]`` float tensor in [0, 1] -> ``[B, H, W, 3]`` uint8."""
     return (image.clamp(0.0, 1.0) * 255.0).round().byte().permute(0, 2, 3, 1).numpy()
+
+
+UNSENT_NOISE_VAR = 1e3  # what the edge is told of a symbol not sent: -30 dB
+
+
+def through_channel(channel: Channel, z: Any, snr_db: float, seed: int, sent: Any = None
+                    ) -> tuple[Any, Any]:
+    """Reals ``[B, 2 l_z]`` over ``channel`` at ``snr_db`` (its draws seeded by ``seed``) ->
+    the LMMSE-scaled received reals and every symbol's noise variance ``[B, l_z]``, with
+    the gradient of ``z`` passed straight through (a ZF-equalised perfect-CSI channel is
+    ``y = z + n / h``: the noise it adds is added to the differentiable symbols). With
+    ``sent`` (``[B, l_z]`` bool), only those symbols travel; the others arrive as zeros
+    with noise variance :data:`UNSENT_NOISE_VAR`.
+
+    Raises ``FloatingPointError`` (one line) when the channel returns NaN or Inf.
+    """
+    import torch
+
+    at = channel.at_snr(snr_db)
+    at.seed(np.random.default_rng(seed))
+    symbols = to_complex(z.detach().numpy())
+    mask = np.ones(symbols.shape, bool) if sent is None else sent.numpy()
+    received = np.zeros_like(symbols)
+    noise_var = np.full(symbols.shape, UNSENT_NOISE_VAR, np.float32)
+    for row in range(len(symbols)):
+        out = at.transmit(symbols[row][mask[row]])
+        if not (np.isfinite(out.symbols).all() and np.isfinite(out.noise_var).all()):
+            raise FloatingPointError(f"channel {channel.cfg.name!r} returned NaN or Inf "
+                                     f"symbols at {snr_db:.1f} dB: check the channel plugin")
+        received[row][mask[row]] = out.symbols
+        noise_var[row][mask[row]] = out.noise_var
+    added = torch.from_numpy(to_real(received) - to_real(symbols))
+    return (z + added) * torch.from_numpy(lmmse_gain(noise_var)), torch.from_numpy(noise_var)
 
 
 class JsccTraining(Trainable):
@@ -214,19 +251,7 @@ class JsccTraining(Trainable):
     def through_channel(self, z: Any, snr_db: float, seed: int) -> Any:
         """Normalised symbols ``[B, 2 l_z]`` -> what the decoder gets, with the gradient of
         ``z`` passed straight through the (linear, ZF-equalised) channel."""
-        import torch
-
-        channel = self.channel.at_snr(snr_db)
-        channel.seed(np.random.default_rng(seed))
-        sent = to_complex(z.detach().numpy())
-        outs = [channel.transmit(row) for row in sent]
-        received = np.stack([o.symbols for o in outs])
-        noise_var = np.stack([o.noise_var for o in outs])
-        if not (np.isfinite(received).all() and np.isfinite(noise_var).all()):
-            raise FloatingPointError(f"channel {self.channel.cfg.name!r} returned NaN or Inf "
-                                     f"symbols at {snr_db:.1f} dB: check the channel plugin")
-        added = torch.from_numpy(to_real(received) - to_real(sent))
-        return (z + added) * torch.from_numpy(lmmse_gain(noise_var))
+        return through_channel(self.channel, z, snr_db, seed)[0]
 
     def loss(self, model: Any, batch: dict[str, np.ndarray]) -> dict[str, Any]:
         import torch

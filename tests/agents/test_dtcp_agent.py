@@ -10,10 +10,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from tocd_bench_plugins.agents._tcp.config import TgcpNetConfig
 from tocd_bench_plugins.agents.dtcp.agent import DtcpAgent, pose_along, seen_from
 from tocd_bench_plugins.agents.dtcp.config import DtcpConfig
 from tocd_bench_plugins.agents.dtcp.network import DtcpNet
-from tocd_bench_plugins.agents.tgcp.config import TgcpNetConfig
 from tocd_bench_plugins.codecs._jscc_config import JsccNetConfig
 
 from tocd_bench.contract import Delay, EdgeObservation, Measurements, registry

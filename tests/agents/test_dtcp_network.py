@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import pytest
 import torch
+from tocd_bench_plugins.agents._tcp.config import TgcpNetConfig
+from tocd_bench_plugins.agents._tcp.network import TgcpNet
 from tocd_bench_plugins.agents.dtcp.network import DtcpNet
-from tocd_bench_plugins.agents.tgcp.config import TgcpNetConfig
-from tocd_bench_plugins.agents.tgcp.network import TgcpNet
 from tocd_bench_plugins.codecs._jscc_config import JsccNetConfig
 
 TGCP = TgcpNetConfig()

@@ -5,8 +5,8 @@ from __future__ import annotations
 import math
 
 import pytest
+from tocd_bench_plugins.agents._tcp.controller import BranchCommand
 from tocd_bench_plugins.agents.dtcp.rules import PredictionRule, combine
-from tocd_bench_plugins.agents.tgcp.controller import BranchCommand
 
 # step k of each branch steers k / 10 (traj) and -k / 10 (ctrl): the step taken shows
 TRAJ = [BranchCommand(k / 10, 0.5, 0.0) for k in range(21)]

@@ -7,10 +7,11 @@ import json
 
 import pytest
 from fixtures.sandbox import REPO
-from fixtures.tiny import CAMERA, FAST, H, W, curve_rows
+from fixtures.tiny import CAMERA, COLLECT, FAST, H, W, curve_rows
 from tocd_bench_plugins.codecs._jscc_net import index_bits
 
 from tocd_bench.cli import main
+from tocd_bench.data.dataset import Dataset
 from tocd_bench.train import checkpoint
 
 # the tiny world's 48 x 96 frames: the JSCC grid is 3 x 6, so TGCP's heads need 4 stages
@@ -56,6 +57,20 @@ def test_a_short_joint_training_lowers_the_loss_and_the_pair_drives(sandbox, dat
     (row,) = json.loads((tmp_path / "link" / "record.json").read_text())["episodes"]
     assert row["psnr"] is None and row["ratio"] == 24 / (H * W * 3)
     assert row["side_bits_per_frame"] == index_bits(64, 24) and row["frame_failure_rate"] == 0
+    # DAgger: the pair drives every window over its link while the expert labels
+    assert main(["collect", *COLLECT, "collect.episodes=1", "collect.max_slots=12",
+                 "collect.perturb.episode_prob=0", "collect.dagger.beta=0",
+                 f"collect.dagger.driver={{name:dtcp,checkpoint:'{agent_pt}'}}",
+                 f"collect.dagger.codec={{name:jscc_vib,checkpoint:'{codec_pt}',l_z:64,"
+                 f"selected:24}}", "collect.dagger.channel={name:awgn,snr_db:10}",
+                 f"collect.out={tmp_path / 'dagger'}",
+                 f"hydra.run.dir={tmp_path / 'dagger-job'}"]) == 0
+    shard = Dataset(tmp_path / "dagger").load_shard(0)
+    assert shard["perturbed"].all() and len(shard["speed"]) == 12  # the pair's commands
+    plugins = json.loads((tmp_path / "dagger" / "manifest.json").read_text())["recipe"][
+        "versions"]["plugins"]
+    assert (plugins["driver"]["name"], plugins["driver_codec"]["name"],
+            plugins["driver_channel"]["name"]) == ("dtcp", "jscc_vib", "awgn")
 
 
 def test_dtcp_trains_only_with_its_codec_over_a_noisy_channel(sandbox, capsys, data,
@@ -66,17 +81,22 @@ def test_dtcp_trains_only_with_its_codec_over_a_noisy_channel(sandbox, capsys, d
     err = one_line_error(capsys, [*base, *[a for a in PAIR if not a.startswith("codec")],
                                   "codec=jscc_ae", "train.target=agent",
                                   f"hydra.run.dir={tmp_path / 'a'}"])
-    assert "agent dtcp trains jointly with its codec: add codec=jscc_vib (not 'jscc_ae')" in err
+    assert ("agent dtcp trains jointly with a codec that delivers a latent and trains with "
+            "its agent: add codec=jscc_vib (not 'jscc_ae')") in err
     err = one_line_error(capsys, [*base, *[a for a in PAIR if a != "channel=awgn"],
                                   "channel=ideal", f"hydra.run.dir={tmp_path / 'b'}"])
-    assert "agent dtcp trains over a noisy channel with an snr_db, not 'ideal'" in err
+    assert "codec jscc_vib trains over a noisy channel with an snr_db, not 'ideal'" in err
+    shipped_ae = REPO / "plugins/codecs/checkpoints/jscc_ae.pt"  # 96x256 sizes, not PAIR's
+    err = one_line_error(capsys, [*base, *PAIR, f"codec.init={shipped_ae}",
+                                  f"hydra.run.dir={tmp_path / 'c'}"])
+    assert f"codec.init={shipped_ae} does not fit" in err
 
 
 def test_the_loss_adds_beta_times_the_vibs_kl(data) -> None:
     import torch
+    from tocd_bench_plugins.agents._tcp.config import TgcpNetConfig
     from tocd_bench_plugins.agents.dtcp.config import DtcpConfig
     from tocd_bench_plugins.agents.dtcp.training import DtcpTraining
-    from tocd_bench_plugins.agents.tgcp.config import TgcpNetConfig
     from tocd_bench_plugins.channels.awgn import AwgnChannel, AwgnConfig
     from tocd_bench_plugins.codecs.jscc_vib import JsccVibCodec, JsccVibConfig
 
@@ -89,13 +109,13 @@ def test_the_loss_adds_beta_times_the_vibs_kl(data) -> None:
     for beta in (0.0, 1.0):
         codec = JsccVibCodec(JsccVibConfig(name="jscc_vib", image_height=H, image_width=W,
                                            channels=[4, 8, 8, 8], l_z=64, beta=beta))
-        training = DtcpTraining(DtcpConfig(name="dtcp", net=net), codec,
-                                AwgnChannel(AwgnConfig(name="awgn")))
+        training = DtcpTraining(DtcpConfig(name="dtcp", net=net), codec.latent_training(
+            {"channel": AwgnChannel(AwgnConfig(name="awgn"))}))
         torch.manual_seed(0)
         model = training.model()
         torch.manual_seed(1)
         totals[beta] = training.loss(model, batch)
-    assert float(totals[0.0]["kl"]) > 0
+    assert float(totals[0.0]["kl"].detach()) > 0
     assert float(totals[1.0]["total"] - totals[0.0]["total"]) == pytest.approx(
         float(totals[0.0]["kl"]), rel=1e-4)
 

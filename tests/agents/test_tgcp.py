@@ -15,16 +15,16 @@ from fixtures.tiny import CAMERA, FAST, NET, RUN, SMALL, H, W, curve_rows
 
 torch = pytest.importorskip("torch")
 
-from tocd_bench_plugins.agents.tgcp import TgcpAgent, TgcpConfig  # noqa: E402
-from tocd_bench_plugins.agents.tgcp.agent import __version__ as tgcp_version  # noqa: E402
-from tocd_bench_plugins.agents.tgcp.agent import fold_batch_norm  # noqa: E402
-from tocd_bench_plugins.agents.tgcp.controller import (  # noqa: E402
+from tocd_bench_plugins.agents._tcp.controller import (  # noqa: E402
     BranchCommand,
     TrajectoryController,
     fuse,
 )
-from tocd_bench_plugins.agents.tgcp.network import TgcpNet  # noqa: E402
-from tocd_bench_plugins.agents.tgcp.training import TgcpTraining  # noqa: E402
+from tocd_bench_plugins.agents._tcp.network import TgcpNet  # noqa: E402
+from tocd_bench_plugins.agents._tcp.training import TgcpTraining  # noqa: E402
+from tocd_bench_plugins.agents.tgcp import TgcpAgent, TgcpConfig  # noqa: E402
+from tocd_bench_plugins.agents.tgcp.agent import __version__ as tgcp_version  # noqa: E402
+from tocd_bench_plugins.agents.tgcp.agent import fold_batch_norm  # noqa: E402
 
 from tocd_bench.cli import main  # noqa: E402
 from tocd_bench.contract import (  # noqa: E402

@@ -6,8 +6,8 @@ import pytest
 
 torch = pytest.importorskip("torch")
 
+from tocd_bench_plugins.agents._tcp.network import TgcpNet, beta_to_action, tgcp_loss  # noqa: E402
 from tocd_bench_plugins.agents.tgcp import TgcpLossWeights, TgcpNetConfig  # noqa: E402
-from tocd_bench_plugins.agents.tgcp.network import TgcpNet, beta_to_action, tgcp_loss  # noqa: E402
 
 SMALL = TgcpNetConfig(image_height=48, image_width=96, channels=(8, 16, 16), strides=(2, 2, 2),
                       measurement_dim=16, feature_dim=32, head_dim=16, n_waypoints=6,

@@ -53,6 +53,13 @@ def test_dagger_collection_errors_are_one_line(sandbox, capsys, tmp_path) -> Non
          "none.pt not found"),
         (["collect.dagger.driver={name:tgcp,lamda_c:0.7}"],
          "agent 'tgcp' has no setting 'lamda_c' (did you mean 'lambda_c'?)"),
+        (["collect.dagger.codec={name:jscc_vib}"],
+         "collect.dagger.codec and collect.dagger.channel are the driver's link: set "
+         "collect.dagger.driver too"),
+        (["collect.dagger.driver=dtcp"],
+         "collect.dagger.driver 'dtcp' needs latent: give it a codec that delivers it"),
+        (["collect.dagger.driver=tgcp", "collect.dagger.codec=jscc_vib"],
+         "agent 'tgcp' needs image but codec 'jscc_vib' delivers latent"),
     ]
     for i, (extra, message) in enumerate(cases):
         err = one_line_error(capsys, [*base, *extra, f"collect.out={tmp_path / str(i)}",

@@ -11,9 +11,9 @@ from fixtures.sandbox import REPO
 
 pytest.importorskip("torch")
 
+from tocd_bench_plugins.agents._tcp.training import TgcpTraining  # noqa: E402
 from tocd_bench_plugins.agents.tgcp import TgcpAgent, TgcpConfig  # noqa: E402
 from tocd_bench_plugins.agents.tgcp.agent import SHIPPED  # noqa: E402
-from tocd_bench_plugins.agents.tgcp.training import TgcpTraining  # noqa: E402
 from tocd_bench_plugins.codecs.jscc_ae import JsccAeCodec, JsccAeConfig  # noqa: E402
 from tocd_bench_plugins.codecs.jscc_vae import JsccVaeCodec, JsccVaeConfig  # noqa: E402
 from tocd_bench_plugins.worlds.pymunk_town import PymunkTown, PymunkTownConfig  # noqa: E402

@@ -19,8 +19,8 @@ from fixtures.tiny import COLLECT, FAST, NET, SMALL, TERMS, H, W, curve_rows, we
 
 torch = pytest.importorskip("torch")
 
+from tocd_bench_plugins.agents._tcp.network import TgcpNet  # noqa: E402
 from tocd_bench_plugins.agents.tgcp import TgcpNetConfig  # noqa: E402
-from tocd_bench_plugins.agents.tgcp.network import TgcpNet  # noqa: E402
 
 from tocd_bench.cli import main  # noqa: E402
 from tocd_bench.config.schema import TrainConfig  # noqa: E402

@@ -138,6 +138,10 @@ class DaggerConfig:
     """
 
     driver: Any = None  # agent config that drives; null: the labeller drives (plain BC data)
+    # what the driver sees the frames through (no delay): codec and channel configs, e.g.
+    # {name: jscc_vib} and {name: ofdm, snr_db: 20}; both null: the camera's frames
+    codec: Any = None  # null with a channel: raw
+    channel: Any = None  # null with a codec: ideal
     beta: float = 0.3  # share of control windows the labeller drives
     window: list[int] = field(default_factory=lambda: [40, 200])  # [slots] min, max
 

@@ -7,7 +7,8 @@ A plugin imports from here, and from nothing else of the core it does not use::
 
 - :mod:`.base`: the four kinds, their payloads and units;
 - :mod:`.rate_control`: :class:`RateControlledCodec`, a byte codec fitted to a bandwidth;
-- :mod:`.training`: :class:`Trainable`, what ``tocd-bench train`` fits;
+- :mod:`.training`: :class:`Trainable`, what ``tocd-bench train`` fits, and
+  :class:`LatentTraining`, a latent codec's part of its agent's training;
 - :mod:`.registry`: ``@register_*``, discovery (built-in, folders, entry points), ``create``.
 """
 
@@ -41,12 +42,12 @@ from tocd_bench.contract.registry import (
     register_codec,
     register_world,
 )
-from tocd_bench.contract.training import Trainable
+from tocd_bench.contract.training import LatentTraining, Trainable
 
 __all__ = [
     "Action", "Agent", "Channel", "ChannelOutput", "Codec", "Decoded", "Delay",
     "EdgeObservation", "Event", "LabelPlan", "Labeller", "Measurements", "Observation",
     "Payload", "Plugin", "PluginConfig", "RateControlledCodec", "Route", "StepInfo",
-    "Trainable", "VehicleSpec", "World", "register_agent", "register_channel",
+    "LatentTraining", "Trainable", "VehicleSpec", "World", "register_agent", "register_channel",
     "register_codec", "register_world", "registry",
 ]

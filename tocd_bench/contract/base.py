@@ -21,7 +21,7 @@ from typing import TYPE_CHECKING, Any, ClassVar, Literal, Protocol, runtime_chec
 import numpy as np
 
 if TYPE_CHECKING:
-    from tocd_bench.contract.training import Trainable
+    from tocd_bench.contract.training import LatentTraining, Trainable
 
 
 def source_version(path: str | None) -> str:
@@ -413,6 +413,12 @@ class Codec(Plugin):
     @abc.abstractmethod
     def decode(self, payload: Payload, csi: ChannelOutput | None) -> Decoded:
         """Decode what arrived; must not raise on a corrupted stream."""
+
+    def latent_training(self, peers: dict[str, Plugin]) -> LatentTraining | None:
+        """This codec's part when the agent that reads its latent trains it too (``tocd-bench
+        train agent=A codec=C``), or ``None``: it does not train that way. ``peers`` as for
+        :meth:`trainable`. See :class:`tocd_bench.contract.LatentTraining`."""
+        return None
 
 
 # --------------------------------------------------------------------------- channel

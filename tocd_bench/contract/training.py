@@ -60,3 +60,47 @@ class Trainable(abc.ABC):
         """The other plugins a joint training trains (a codec trained with its agent): kind
         -> ``(plugin, meta, weights)`` of the checkpoint each installs; none by default."""
         return {}
+
+
+class LatentTraining(abc.ABC):
+    """A latent codec's part of the joint training with its agent (``Codec.latent_training``):
+    the codec's network, and frames -> the latent the edge hands the agent, through the
+    channel. The agent's :class:`Trainable` holds it and adds the agent's loss; the codec's
+    weights install as the agent's companion checkpoint (:meth:`Trainable.companions`).
+
+    ``plugin`` names the codec whose checkpoint its part becomes.
+    """
+
+    plugin: str = ""
+
+    @abc.abstractmethod
+    def model(self) -> torch.nn.Module:
+        """The codec's network, freshly initialised (or warm-started as its config says)."""
+
+    @abc.abstractmethod
+    def meta(self) -> dict[str, Any]:
+        """What the codec's weights mean: the meta of its checkpoint."""
+
+    @abc.abstractmethod
+    def latent_shape(self) -> tuple[int, int, int]:
+        """``(channels, height, width)`` of the latent map the agent reads [cells]."""
+
+    def check(self, dataset: Dataset) -> None:  # noqa: B027 - optional hook
+        """Raise a one-line ``ValueError`` if ``dataset``'s frames cannot train the codec."""
+
+    @abc.abstractmethod
+    def draw(self) -> Any:
+        """The link's conditions for one training batch (e.g. SNR, symbols sent), drawn from
+        torch's RNG, which a resumed run restores."""
+
+    @abc.abstractmethod
+    def validation(self) -> dict[str, Any]:
+        """Fixed conditions validation runs at, by name (``"0dB"`` ...)."""
+
+    @abc.abstractmethod
+    def latents(self, model: torch.nn.Module, images: torch.Tensor, condition: Any
+                ) -> tuple[torch.Tensor, dict[str, torch.Tensor]]:
+        """Frames ``[B, 3, H, W]`` uint8 -> the agent's input ``[B, C, h, w]`` float32 (a
+        sample while ``model.training``, the edge's estimate otherwise), differentiable
+        through the channel, and the codec's loss terms: ``penalty`` is added to the
+        agent's total, the others are logged."""

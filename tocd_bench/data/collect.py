@@ -12,7 +12,9 @@ always the expert's own action (``action``), the noisy command is kept beside it
 (``executed``) with the ``perturbed`` flag. With ``collect.dagger.driver`` another agent
 (a learner) drives most control windows and the labeller still labels every slot
 (:class:`~tocd_bench.config.schema.DaggerConfig`): the on-policy data of DAgger. Each
-sees the privileged state only if its ``consumes`` declares it.
+sees the privileged state only if its ``consumes`` declares it; the driver sees the frame
+through ``collect.dagger.codec`` and ``collect.dagger.channel`` when they are set (no delay),
+so that an agent of a latent codec (``dtcp``) can drive too.
 Episodes end as in the closed loop (route completed, the score's deviation / blocked /
 timeout rules, ``collect.max_slots``).
 
@@ -39,13 +41,24 @@ import numpy as np
 from omegaconf import DictConfig, OmegaConf
 
 from tocd_bench.config.schema import CollectConfig, DaggerConfig, PerturbConfig
-from tocd_bench.contract import Action, Agent, Delay, EdgeObservation, Labeller, World, registry
+from tocd_bench.contract import (
+    Action,
+    Agent,
+    Channel,
+    Codec,
+    Delay,
+    EdgeObservation,
+    Labeller,
+    World,
+    registry,
+)
 from tocd_bench.data.dataset import IMAGE_ENCODINGS, MANIFEST, DatasetError, DatasetWriter
 from tocd_bench.jobs.progress import progress_bar
 from tocd_bench.jobs.runner import Job, build_plugins, run_job, to_dataclass
-from tocd_bench.loop.closed_loop import episode_end, episode_seed
+from tocd_bench.link import DigitalLink, LinkConfig
+from tocd_bench.loop.closed_loop import check_pairing, episode_end, episode_seed
 from tocd_bench.loop.score import ScoreConfig, ScoreTracker
-from tocd_bench.loop.transport import plugin_error
+from tocd_bench.loop.transport import Transport, plugin_error
 from tocd_bench.report.results import collect_versions
 
 
@@ -138,9 +151,36 @@ def _observed_by(agent: Agent, obs: Any, slot: int) -> EdgeObservation:
                            privileged=obs.privileged if agent.reads_privileged else None)
 
 
+@dataclass
+class Driver:
+    """The DAgger learner and what it sees the frames through: ``transport`` (a codec and
+    a channel, no delay) or, if ``None``, the camera's frames as they are."""
+
+    agent: Agent
+    name: str
+    transport: Transport | None = None
+
+    def seed(self, agent_ss: np.random.SeedSequence, link_ss: np.random.SeedSequence) -> None:
+        self.agent.seed(np.random.default_rng(agent_ss))
+        if self.transport is not None:
+            codec_ss, channel_ss = link_ss.spawn(2)
+            self.transport.codec.seed(np.random.default_rng(codec_ss))
+            self.transport.channel.seed(np.random.default_rng(channel_ss))
+
+    def act(self, obs: Any, slot: int) -> Action:
+        seen = _observed_by(self.agent, obs, slot)
+        if self.transport is not None:
+            sent = self.transport.send(obs.image)
+            seen.image, seen.latent, seen.csi = sent.decoded.image, sent.decoded.latent, sent.csi
+        try:
+            return self.agent.act(seen).clipped()
+        except Exception as exc:
+            raise plugin_error({"agent": self.name}, "agent", exc) from exc
+
+
 def drive_episode(
     world: World, agent: Agent, names: dict[str, str], ep: dict[str, Any],
-    cc: CollectConfig, score: ScoreConfig, on_slot: Any = None, driver: Agent | None = None,
+    cc: CollectConfig, score: ScoreConfig, on_slot: Any = None, driver: Driver | None = None,
 ) -> EpisodeData:
     """Drive one planned episode with the labeller (or, in its control windows, with
     ``driver``) and record it.
@@ -148,13 +188,13 @@ def drive_episode(
     ``on_slot()`` is called after every slot (progress).
     """
     # the loop's five streams, then the perturbation's and the control windows'
-    world_ss, _, _, agent_ss, _, perturb_ss, dagger_ss = \
+    world_ss, _, link_ss, agent_ss, _, perturb_ss, dagger_ss = \
         np.random.SeedSequence(ep["seed"]).spawn(7)
     agent.seed(np.random.default_rng(agent_ss))
     rng = np.random.default_rng(perturb_ss)
     dagger_rng = np.random.default_rng(dagger_ss)
     if driver is not None:
-        driver.seed(np.random.default_rng(agent_ss))
+        driver.seed(agent_ss, link_ss)
     options = {"town": ep["town"], "route": ep["route"], "weather": ep["weather"]}
     try:
         obs, info = world.reset(int(world_ss.generate_state(1)[0]), options)
@@ -165,9 +205,9 @@ def drive_episode(
     agent.reset(info["route"])
     if driver is not None:
         try:
-            driver.reset(info["route"])
+            driver.agent.reset(info["route"])
         except Exception as exc:
-            raise plugin_error({"agent": names["driver"]}, "agent", exc) from exc
+            raise plugin_error({"agent": driver.name}, "agent", exc) from exc
     tracker = ScoreTracker(score, info["route"], world.tau)
     p = cc.perturb
     perturbed_episode = bool(rng.random() < p.episode_prob)
@@ -204,10 +244,7 @@ def drive_episode(
                 labeller_drives = bool(dagger_rng.random() < d.beta)
             control -= 1
             if not labeller_drives:
-                try:
-                    command = driver.act(_observed_by(driver, obs, slot)).clipped()
-                except Exception as exc:
-                    raise plugin_error({"agent": names["driver"]}, "agent", exc) from exc
+                command = driver.act(obs, slot)
         noisy = window > 0 or command is not label
         if window == 0:
             executed = command
@@ -250,7 +287,7 @@ def drive_episode(
 def record_episodes(
     world: World, agent: Agent, names: dict[str, str], plan: list[dict[str, Any]],
     cc: CollectConfig, score: ScoreConfig, folder: Path,
-    on_slot: Any = None, on_episode: Any = None, driver: Agent | None = None,
+    on_slot: Any = None, on_episode: Any = None, driver: Driver | None = None,
 ) -> DatasetWriter:
     """Drive ``plan`` and write one shard per episode into ``folder`` (no manifest yet).
 
@@ -373,26 +410,57 @@ def _collect(cfg: DictConfig, job: Job) -> None:
     _closing_note(job.progress, folder, manifest, wall, slots)
 
 
-def _driver(cfg: DictConfig, job: Job, world: World) -> Agent | None:
-    """The DAgger driver that ``collect.dagger.driver`` names (its version recorded), or None."""
-    from tocd_bench.contract import registry
+def _driver(cfg: DictConfig, job: Job, world: World) -> Driver | None:
+    """The DAgger driver that ``collect.dagger`` names, with the codec and channel it sees
+    the frames through (their versions recorded), or None."""
+    d = cfg.collect.dagger
+    spec = _plugin_spec(d.driver, "driver", "{name:tgcp}")
+    if spec is None:
+        if d.codec is not None or d.channel is not None:
+            raise ValueError("collect.dagger.codec and collect.dagger.channel are the "
+                             "driver's link: set collect.dagger.driver too")
+        return None
+    versions = job.versions.setdefault("plugins", {})
 
-    spec = cfg.collect.dagger.driver
+    def create(kind: str, key: str, plugin_spec: DictConfig, cls: type) -> Any:
+        plugin = registry.create(kind, plugin_spec)
+        if not isinstance(plugin, cls):
+            raise ValueError(f"collect.dagger.{key} {plugin_spec.name!r} is not a {kind}")
+        record = "driver" if key == "driver" else f"driver_{kind}"
+        job.choices[record] = str(plugin_spec.name)
+        versions[record] = {"name": str(plugin_spec.name), "version": plugin.version()}
+        return plugin
+
+    agent = create("agent", "driver", spec, Agent)
+    agent.bind_world(world)
+    codec_spec = _plugin_spec(d.codec, "codec", "{name:jscc_vib}")
+    channel_spec = _plugin_spec(d.channel, "channel", "{name:ofdm,snr_db:20}")
+    if codec_spec is None and channel_spec is None:
+        if not agent.consumes <= {"image", "privileged"}:
+            raise ValueError(f"collect.dagger.driver {spec.name!r} needs "
+                             f"{', '.join(sorted(agent.consumes))}: give it a codec that "
+                             f"delivers it (e.g. collect.dagger.codec={{name:jscc_vib}} "
+                             f"collect.dagger.channel={{name:ofdm,snr_db:20}})")
+        return Driver(agent, str(spec.name))
+    codec = create("codec", "codec", codec_spec or OmegaConf.create({"name": "raw"}), Codec)
+    channel = create("channel", "channel", channel_spec or OmegaConf.create({"name": "ideal"}),
+                     Channel)
+    names = {"codec": str(codec.cfg.name), "channel": str(channel.cfg.name)}
+    check_pairing(codec, agent, names["codec"], str(spec.name))
+    return Driver(agent, str(spec.name), Transport(codec, channel, DigitalLink(LinkConfig()),
+                                                   names))
+
+
+def _plugin_spec(spec: Any, key: str, example: str) -> DictConfig | None:
     if spec is None:
         return None
     if isinstance(spec, str):
         spec = OmegaConf.create({"name": spec})
     if not isinstance(spec, DictConfig) or "name" not in spec:
-        raise ValueError("collect.dagger.driver must name an agent: "
-                         "'collect.dagger.driver={name:tgcp}' (or null)")
-    driver = registry.create("agent", spec)
-    if not isinstance(driver, Agent):
-        raise ValueError(f"collect.dagger.driver {spec.name!r} is not an agent")
-    driver.bind_world(world)
-    job.choices["driver"] = str(spec.name)
-    job.versions.setdefault("plugins", {})["driver"] = {"name": str(spec.name),
-                                                        "version": driver.version()}
-    return driver
+        kind = "an agent" if key == "driver" else f"a {key}"
+        raise ValueError(f"collect.dagger.{key} must name {kind}: "
+                         f"'collect.dagger.{key}={example}' (or null)")
+    return spec
 
 
 def _closing_note(show: bool, folder: Path, manifest: dict[str, Any], wall: float,

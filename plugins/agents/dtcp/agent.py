@@ -12,14 +12,14 @@ import numpy as np
 from tocd_bench.contract import (
     Action,
     Agent,
-    Channel,
+    Codec,
     EdgeObservation,
     Plugin,
     Route,
     register_agent,
 )
 
-from ..tgcp.controller import BranchCommand, TrajectoryController, control_command
+from .._tcp.controller import BranchCommand, TrajectoryController, control_command
 from .config import DtcpConfig
 from .rules import PredictionRule, combine
 
@@ -94,8 +94,8 @@ class DtcpAgent(Agent):
 
         from tocd_bench.train import checkpoint
 
-        from ..tgcp.config import TgcpNetConfig
-        from ..tgcp.network import traced
+        from .._tcp.config import TgcpNetConfig
+        from .._tcp.network import traced
         from .network import DtcpActing, DtcpNet
 
         def build(meta: dict[str, Any]) -> DtcpNet:
@@ -132,7 +132,7 @@ class DtcpAgent(Agent):
         """One slot: the network on ``obs.latent`` and m_t, the command for the delay."""
         import torch
 
-        from ..tgcp.network import beta_to_action
+        from .._tcp.network import beta_to_action
 
         if self._net is None:
             self._load()
@@ -174,19 +174,14 @@ class DtcpAgent(Agent):
         return Action(action.steer, min(action.throttle, self.cfg.max_throttle), action.brake)
 
     def trainable(self, peers: dict[str, Plugin]) -> Any:
-        """Joint training with the ``jscc_vib`` codec over a noisy channel (:mod:`.training`)."""
-        from tocd_bench_plugins.codecs.jscc_vib import JsccVibCodec
-
+        """Joint training with the codec whose latent it reads (``jscc_vib``: its
+        ``latent_training``) over the job's channel (:mod:`.training`)."""
         from .training import DtcpTraining
 
-        codec, channel = peers.get("codec"), peers.get("channel")
-        if not isinstance(codec, JsccVibCodec):
+        codec = peers.get("codec")
+        part = codec.latent_training(peers) if isinstance(codec, Codec) else None
+        if part is None:
             name = getattr(getattr(codec, "cfg", None), "name", codec)
-            raise ValueError(f"agent dtcp trains jointly with its codec: add codec=jscc_vib "
-                             f"(not {name!r})")
-        if not isinstance(channel, Channel) or channel.noiseless or channel.at_snr(
-                codec.cfg.train_snr_db[0]) is None:
-            name = getattr(getattr(channel, "cfg", None), "name", channel)
-            raise ValueError(f"agent dtcp trains over a noisy channel with an snr_db, not "
-                             f"{name!r}: add channel=ofdm or channel=awgn")
-        return DtcpTraining(self.cfg, codec, channel)
+            raise ValueError(f"agent dtcp trains jointly with a codec that delivers a latent "
+                             f"and trains with its agent: add codec=jscc_vib (not {name!r})")
+        return DtcpTraining(self.cfg, part)

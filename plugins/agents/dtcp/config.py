@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-from ..tgcp.config import TgcpConfig
+from .._tcp.config import TgcpConfig
 
 
 @dataclass
@@ -18,10 +18,9 @@ class DtcpConfig(TgcpConfig):
     # predicted commands when turning and the delay is >= delta_t [slots]; .inf: never
     delta_t: float = 10.0
     predict_straight: bool = False  # predicted commands going straight too (DTCP-5)
-    # training's warm starts (recorded in the recipe): a TGCP checkpoint for everything but
-    # the front end, a JSCC-AE checkpoint for the vehicle's encoder; null: from scratch
+    # training's warm start (recorded in the recipe): a TGCP checkpoint for everything but
+    # the front end (the codec's own: codec.init); null: from scratch
     init_tgcp: str | None = None
-    init_jscc: str | None = None
 
     def validate_rule(self) -> None:
         if not self.delta_t >= 0:  # .inf passes, NaN does not

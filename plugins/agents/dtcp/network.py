@@ -1,4 +1,4 @@
-"""The DTCP network: TGCP's two branches (:class:`~..tgcp.network.TgcpNet`) reading the
+"""The DTCP network: TGCP's two branches (:class:`~.._tcp.network.TgcpNet`) reading the
 JSCC-VIB latent map instead of the camera frame.
 
 The latent arrives on the grid the JSCC encoder wrote it on (``[latent_channels, h, w]``,
@@ -16,8 +16,8 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from ..tgcp.config import TgcpNetConfig
-from ..tgcp.network import TgcpNet
+from .._tcp.config import TgcpNetConfig
+from .._tcp.network import TgcpNet
 
 
 class LatentEncoder(nn.Module):

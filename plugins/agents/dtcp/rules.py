@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 from tocd_bench.contract import Action
 
-from ..tgcp.controller import BranchCommand
+from .._tcp.controller import BranchCommand
 
 
 @dataclass(frozen=True)

@@ -9,8 +9,8 @@ import numpy as np
 
 from tocd_bench.contract import Action, Agent, EdgeObservation, Plugin, Route, register_agent
 
-from .config import TgcpConfig, TgcpNetConfig
-from .controller import BranchCommand, TrajectoryController, control_command, fuse
+from .._tcp.config import TgcpConfig, TgcpNetConfig
+from .._tcp.controller import BranchCommand, TrajectoryController, control_command, fuse
 
 __version__ = "4"
 
@@ -68,7 +68,7 @@ class TgcpAgent(Agent):
 
         from tocd_bench.train import checkpoint
 
-        from .network import ActingNet, TgcpNet, optimized_for_inference
+        from .._tcp.network import ActingNet, TgcpNet, optimized_for_inference
 
         strides: dict[str, int] = {}
 
@@ -99,7 +99,7 @@ class TgcpAgent(Agent):
         """One slot: the network on ``obs.image`` ``[H, W, 3]`` uint8 and m_t, then fusion."""
         import torch
 
-        from .network import beta_to_action
+        from .._tcp.network import beta_to_action
 
         if self._net is None:
             self._load()
@@ -132,7 +132,7 @@ class TgcpAgent(Agent):
         return abs(traj.steer) > self.cfg.turning_steer
 
     def trainable(self, peers: dict[str, Plugin]) -> Any:
-        from .training import TgcpTraining
+        from .._tcp.training import TgcpTraining
 
         return TgcpTraining(self.cfg)
 
