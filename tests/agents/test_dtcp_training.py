@@ -116,7 +116,7 @@ def test_the_loss_adds_beta_times_the_vibs_kl(data) -> None:
         torch.manual_seed(1)
         totals[beta] = training.loss(model, batch)
     assert float(totals[0.0]["kl"].detach()) > 0
-    assert float(totals[1.0]["total"] - totals[0.0]["total"]) == pytest.approx(
+    assert float((totals[1.0]["total"] - totals[0.0]["total"]).detach()) == pytest.approx(
         float(totals[0.0]["kl"]), rel=1e-4)
 
 

@@ -11,7 +11,6 @@ import numpy as np
 
 from tocd_bench.contract import (
     Action,
-    Agent,
     Codec,
     EdgeObservation,
     Plugin,
@@ -19,6 +18,7 @@ from tocd_bench.contract import (
     register_agent,
 )
 
+from .._tcp.agent import TcpAgent
 from .._tcp.controller import BranchCommand, TrajectoryController, control_command
 from .config import DtcpConfig
 from .rules import PredictionRule, combine
@@ -54,7 +54,7 @@ def seen_from(waypoints: np.ndarray, stride: int, k: int) -> np.ndarray:
 
 
 @register_agent("dtcp", config=DtcpConfig)
-class DtcpAgent(Agent):
+class DtcpAgent(TcpAgent):
     """The paper's DTCP: drives from the JSCC-VIB latent and m_t, a command for the delay.
 
     Each slot it runs :class:`~.network.DtcpNet` on the latent that arrived and its m_t
@@ -67,27 +67,13 @@ class DtcpAgent(Agent):
     """
 
     consumes = frozenset({"latent"})
+    shipped, release = SHIPPED, __version__
 
     def __init__(self, cfg: DtcpConfig) -> None:
         super().__init__(cfg)
-        if not 0.5 <= cfg.lambda_c <= 1.0:
-            raise ValueError(f"agent.lambda_c must be in [0.5, 1], got {cfg.lambda_c}")
         cfg.validate_rule()
         self.rule = PredictionRule(float(cfg.delta_t), bool(cfg.predict_straight))
-        self._net: Any = None
-        self._acting: Any = None  # what act runs: the net, traced and optimised or eager
-        self._controller: TrajectoryController | None = None
         self._strides: dict[str, int] = {}
-        self.last_output: dict[str, Any] = {}
-
-    @property
-    def checkpoint_path(self) -> Path:
-        return Path(self.cfg.checkpoint) if self.cfg.checkpoint else SHIPPED
-
-    def version(self) -> str:
-        from tocd_bench.train import checkpoint
-
-        return f"{__version__}+{checkpoint.digest(self.checkpoint_path)}"
 
     def _load(self) -> None:
         import torch

@@ -7,8 +7,9 @@ from typing import Any
 
 import numpy as np
 
-from tocd_bench.contract import Action, Agent, EdgeObservation, Plugin, Route, register_agent
+from tocd_bench.contract import Action, EdgeObservation, Plugin, Route, register_agent
 
+from .._tcp.agent import TcpAgent
 from .._tcp.config import TgcpConfig, TgcpNetConfig
 from .._tcp.controller import BranchCommand, TrajectoryController, control_command, fuse
 
@@ -20,7 +21,7 @@ TRAIN_HINT = ("train one with `tocd-bench train agent=tgcp train.data=DATASET`, 
 
 
 @register_agent("tgcp", config=TgcpConfig)
-class TgcpAgent(Agent):
+class TgcpAgent(TcpAgent):
     """Image agent of the paper's TGCP rows (TCP, Wu et al. 2022), learned end to end.
 
     At every slot it runs :class:`~.network.TgcpNet` on the frame that arrived (raw, or
@@ -40,28 +41,7 @@ class TgcpAgent(Agent):
     """
 
     consumes = frozenset({"image"})
-
-    def __init__(self, cfg: TgcpConfig) -> None:
-        super().__init__(cfg)
-        if not 0.5 <= cfg.lambda_c <= 1.0:
-            raise ValueError(f"agent.lambda_c must be in [0.5, 1], got {cfg.lambda_c}")
-        if cfg.action_estimate not in ("mean", "mode"):
-            raise ValueError(f"agent.action_estimate must be mean or mode, got "
-                             f"{cfg.action_estimate!r}")
-        self._net: Any = None
-        self._acting: Any = None  # what act runs: the net, traced and optimised or eager
-        self._controller: TrajectoryController | None = None
-        self.last_output: dict[str, Any] = {}
-
-    @property
-    def checkpoint_path(self) -> Path:
-        return Path(self.cfg.checkpoint) if self.cfg.checkpoint else SHIPPED
-
-    def version(self) -> str:
-        """Plugin version and the checkpoint's hash: other weights, other results."""
-        from tocd_bench.train import checkpoint
-
-        return f"{__version__}+{checkpoint.digest(self.checkpoint_path)}"
+    shipped, release = SHIPPED, __version__
 
     def _load(self) -> None:
         import torch
