@@ -9,7 +9,7 @@
 #   2. DAgger: the BC pair drives the training towns over its own link (OFDM at 20 dB, and at
 #      5 dB for a wider spread of states) while the expert labels every slot, two on-policy
 #      sets of 100 episodes, one slot in two, side by side; then the BC pair is fine-tuned on
-#      the expert and on-policy sets together: runs/dtcp (1300 steps, ~16 min), installed
+#      the expert and on-policy sets together: runs/dtcp (1100 steps, ~15 min), installed
 #      with its recipe (the codec's part as the companion checkpoint).
 # Collection is timed apart. Training is seeded.
 #   bash scripts/recipes/train_dtcp.sh
@@ -40,7 +40,7 @@ wait $a
 wait $b
 [ -f runs/dtcp/model.pt ] ||
   $tb train "${pair[@]}" "train.data=[data/train,data/dagger_vib_a,data/dagger_vib_b]" \
-    train.init=runs/dtcp_bc/model.pt train.max_steps=1300 train.lr=1e-4 \
+    train.init=runs/dtcp_bc/model.pt train.max_steps=1100 train.lr=1e-4 \
     train.warmup_steps=50 train.out=runs/dtcp \
     train.install=plugins/agents/dtcp/checkpoints/dtcp.pt \
     +train.install_companions.codec=plugins/codecs/checkpoints/jscc_vib.pt
