@@ -53,6 +53,13 @@ def test_dagger_collection_errors_are_one_line(sandbox, capsys, tmp_path) -> Non
          "none.pt not found"),
         (["collect.dagger.driver={name:tgcp,lamda_c:0.7}"],
          "agent 'tgcp' has no setting 'lamda_c' (did you mean 'lambda_c'?)"),
+        (["collect.dagger.codec={name:jscc_vib}"],
+         "collect.dagger.codec and collect.dagger.channel are the driver's link: set "
+         "collect.dagger.driver too"),
+        (["collect.dagger.driver=dtcp"],
+         "collect.dagger.driver 'dtcp' needs latent: give it a codec that delivers it"),
+        (["collect.dagger.driver=tgcp", "collect.dagger.codec=jscc_vib"],
+         "agent 'tgcp' needs image but codec 'jscc_vib' delivers latent"),
     ]
     for i, (extra, message) in enumerate(cases):
         err = one_line_error(capsys, [*base, *extra, f"collect.out={tmp_path / str(i)}",
@@ -65,5 +72,5 @@ def test_future_slots_fewer_than_every_learner_trains_on_is_refused_before_colle
     err = one_line_error(capsys, ["collect", *COLLECT, "collect.future_slots=3",
                                   f"collect.out={tmp_path / 'set'}", "hydra.run.dir=job"])
     assert ("collect.future_slots=3 is fewer future actions than any learning agent trains "
-            "on (tgcp: 20); set collect.future_slots>=20") in err
+            "on (dtcp: 20, tgcp: 20); set collect.future_slots>=20") in err
     assert not (tmp_path / "set").exists()

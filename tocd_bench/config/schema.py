@@ -138,6 +138,10 @@ class DaggerConfig:
     """
 
     driver: Any = None  # agent config that drives; null: the labeller drives (plain BC data)
+    # what the driver sees the frames through (no delay): codec and channel configs, e.g.
+    # {name: jscc_vib} and {name: ofdm, snr_db: 20}; both null: the camera's frames
+    codec: Any = None  # null with a channel: raw
+    channel: Any = None  # null with a codec: ideal
     beta: float = 0.3  # share of control windows the labeller drives
     window: list[int] = field(default_factory=lambda: [40, 200])  # [slots] min, max
 
@@ -215,6 +219,10 @@ class TrainConfig:
     install: str | None = None  # also install the trained model here as a shipped
     # checkpoint (DEST.pt + DEST.json, the recipe with each dataset's manifest summary and
     # the chain of train.init recipes), keeping what the plugin needs to act
+    # where a joint training installs the checkpoints of the other plugins it trains
+    # (kind -> DEST.pt, e.g. {codec: PATH}); a kind it trains but that is not named here is
+    # installed beside train.install as <plugin>.pt
+    install_companions: dict[str, str] = field(default_factory=dict)
 
 
 @dataclass

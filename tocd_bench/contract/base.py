@@ -21,7 +21,7 @@ from typing import TYPE_CHECKING, Any, ClassVar, Literal, Protocol, runtime_chec
 import numpy as np
 
 if TYPE_CHECKING:
-    from tocd_bench.contract.training import Trainable
+    from tocd_bench.contract.training import LatentTraining, Trainable
 
 
 def source_version(path: str | None) -> str:
@@ -352,7 +352,10 @@ class Payload:
     symbols : numpy.ndarray | None
         ``[l_z]`` complex64 channel symbols, average power <= 1.
     meta : dict
-        Codec side information assumed to arrive losslessly (e.g. image shape).
+        Codec side information assumed to arrive losslessly (e.g. image shape). Its
+        ``side_bits`` (int), where a codec sets it, is how many bits that side information
+        would take (JSCC-VIB's symbol indices): records report it per frame, the channel
+        does not carry it.
     """
 
     data: bytes | None = None
@@ -410,6 +413,12 @@ class Codec(Plugin):
     @abc.abstractmethod
     def decode(self, payload: Payload, csi: ChannelOutput | None) -> Decoded:
         """Decode what arrived; must not raise on a corrupted stream."""
+
+    def latent_training(self, peers: dict[str, Plugin]) -> LatentTraining | None:
+        """This codec's part when the agent that reads its latent trains it too (``tocd-bench
+        train agent=A codec=C``), or ``None``: it does not train that way. ``peers`` as for
+        :meth:`trainable`. See :class:`tocd_bench.contract.LatentTraining`."""
+        return None
 
 
 # --------------------------------------------------------------------------- channel

@@ -7,8 +7,9 @@ sweep run again resumes. A series whose plugins are not registered (the paper's 
 JSCC-VIB and DTCP, until they exist) is *not available*: listed, never run.
 
 ``paper`` scale is every point of the paper's figures on ``eval=paper`` (8 sections x 4
-weathers x 3 repetitions = 96 episodes a point); ``quick`` keeps a few points, one
-weather and one repetition (8 episodes a point), for a first look in about 15 minutes.
+weathers x 3 repetitions = 96 episodes a point); ``quick`` keeps a point or two of a few
+curves, one weather and one repetition (8 episodes a point), for a first look in about 15
+minutes.
 """
 
 from __future__ import annotations
@@ -24,8 +25,8 @@ PAPER_RATIOS = {"jpeg": 0.232, "jpeg2000": 0.251, "bpg": 0.183}  # paper, Sec. "
 # fading channel": where each classical codec drives above 90
 CLASSICAL = {"jpeg": "JPEG", "jpeg2000": "JPEG2000", "bpg": "BPG"}
 RECONSTRUCTION_JSCC = {"jscc_ae": "JSCC-AE", "jscc_vae": "JSCC-VAE"}
-DTCP = {f"dtcp{i}": f"DTCP-{i}" for i in range(1, 6)}
-VIB = ("codec=jscc_vib",)
+DTCP = {f"dtcp{i}": f"DTCP-{i}" for i in range(1, 6)}  # presets (config/preset/)
+PAIR = (("codec", "jscc_vib"), ("agent", "dtcp"))  # what a DTCP preset runs
 
 
 @dataclass(frozen=True)
@@ -116,6 +117,12 @@ def _series(label: str, fixed: Sequence[str], key: str, values: Sequence[Any]) -
     return Series(label, tuple(fixed), key, tuple(values), _needs(fixed))
 
 
+def _dtcp(preset: str, key: str, values: Sequence[Any], label: str | None = None,
+          extra: Sequence[str] = ()) -> Series:
+    return Series(label or DTCP[preset], (f"+preset={preset}", *extra), key, tuple(values),
+                  PAIR)
+
+
 def delay_split(delta: int) -> dict[str, int]:
     """The preset's split of an end-to-end delay [slots] over the link's two ways."""
     return {"uplink": delta - delta // 2, "downlink": delta // 2}
@@ -149,6 +156,7 @@ class Grids:
     snr_codecs: tuple[str, ...] = (*CLASSICAL, *RECONSTRUCTION_JSCC)  # the SNR figure's
     selected: tuple[int, ...] = ()
     deltas: tuple[int, ...] = ()
+    delay_presets: tuple[str, ...] = tuple(DTCP)  # the delay figure's DTCP curves
     # DTCP-1's delay threshold delta_T [slots] besides the paper's 10, which it chose for
     # CARLA: this world's steering tolerates about 8 slots (bench/bench_delay_margin.py)
     thresholds: tuple[int, ...] = ()
@@ -168,14 +176,15 @@ GRIDS = {
         deltas=tuple(range(0, 21, 2)),
         thresholds=(4, 6),
     ),
-    # JPEG2000 and BPG cost ~40 ms a slot (2-3 encodes of ~20 ms to fit each frame),
-    # five times the rest of the loop: quick keeps them out of the SNR figure
+    # JPEG2000 and BPG cost ~40 ms a slot (2-3 encodes of ~20 ms to fit each frame), four
+    # times the rest of the loop: quick keeps one of them (BPG, the delay figure's baseline)
     "quick": Grids(
-        ratios={"jpeg": (0.1,), "jpeg2000": (0.03,), "bpg": (0.03,)},
+        ratios={"jpeg": (0.1,), "bpg": (0.03,)},
         snrs=(0.0,),
-        snr_codecs=("jpeg", *RECONSTRUCTION_JSCC),
-        selected=(504, 1024),
-        deltas=(0, 10),
+        snr_codecs=("jpeg", "jscc_ae"),
+        selected=(504,),
+        deltas=(20,),
+        delay_presets=("dtcp1", "dtcp4", "dtcp5"),
     ),
 }
 
@@ -193,9 +202,9 @@ def experiments(scale: str) -> list[Experiment]:
         "bandwidth", "DS against the bandwidth compression ratio, OFDM at 20 dB",
         "bandwidth compression ratio l_z / l_x (achieved)", _achieved_ratio,
         (*[_series(label, [f"codec={name}"], "codec.target_ratio", g.ratios[name])
-           for name, label in classical],
+           for name, label in classical if name in g.ratios],
          *jscc_points,
-         _series("DTCP-1", [*VIB, "agent=dtcp1"], "channel.snr_db", (20.0,))),
+         _dtcp("dtcp1", "channel.snr_db", (20.0,))),
         x_log=True, x_range=(min(ratios) / 2, max(ratios)),  # JSCC points sit below the grid
     )
     snr = Experiment(
@@ -205,7 +214,7 @@ def experiments(scale: str) -> list[Experiment]:
            if name in g.snr_codecs],
          *[_series(label, [f"codec={name}"], "channel.snr_db", g.snrs)
            for name, label in RECONSTRUCTION_JSCC.items() if name in g.snr_codecs],
-         _series("DTCP-1", [*VIB, "agent=dtcp1"], "channel.snr_db", g.snrs)),
+         _dtcp("dtcp1", "channel.snr_db", g.snrs)),
         reference=_series("TGCP, raw frames, ideal link", ["codec=raw", "channel=ideal"],
                           "delay.uplink", (0,)),
         x_range=(min(full.snrs), max(full.snrs)),
@@ -213,17 +222,16 @@ def experiments(scale: str) -> list[Experiment]:
     selection = Experiment(
         "selection", "DS against the JSCC symbols selected, OFDM at 20 dB",
         "selected JSCC symbols l", _config("codec.selected"),
-        (_series("DTCP-1", [*VIB, "agent=dtcp1"], "codec.selected", g.selected),),
+        (_dtcp("dtcp1", "codec.selected", g.selected),),
         x_range=(min(full.selected), max(full.selected)),
     )
     deltas = [delay_split(d) for d in g.deltas]
     delay = Experiment(
         "delay", "DS against the end-to-end delay, OFDM at 20 dB", "delay delta [slots]",
         _total_delay,
-        (*[_series(label, [*VIB, f"agent={name}"], "delay", deltas)
-           for name, label in DTCP.items()],
-         *[_series(f"DTCP-1, delta_T={t}", [*VIB, "agent=dtcp1", f"agent.delta_t={t}"],
-                   "delay", deltas) for t in g.thresholds],
+        (*[_dtcp(preset, "delay", deltas) for preset in g.delay_presets],
+         *[_dtcp("dtcp1", "delay", deltas, f"DTCP-1, delta_T={t}", [f"agent.delta_t={t}"])
+           for t in g.thresholds],
          _series("BPG", ["codec=bpg", f"codec.target_ratio={PAPER_RATIOS['bpg']}", "agent=tgcp"],
                  "delay", deltas)),
         x_range=(min(full.deltas), max(full.deltas)),

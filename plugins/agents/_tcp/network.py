@@ -152,22 +152,28 @@ class TgcpNet(nn.Module):
             nn.Conv2d(cfg.channels[-1], cfg.spatial_channels, 1), nn.ReLU(inplace=True),
             nn.Flatten(), _mlp(cfg.spatial_channels * h * w, cfg.head_dim, n_facts))
 
-    def _encode(self, image: torch.Tensor, speed: torch.Tensor, command: torch.Tensor,
-                target_point: torch.Tensor) -> tuple[torch.Tensor, ...]:
-        """Checked inputs -> feature map, its mean, measurement embedding, scaled target."""
+    def _frame_features(self, image: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Checked frame -> feature map and its mean (what a subclass reading another input
+        than the camera frame replaces)."""
         cfg = self.cfg
         expected = (3, cfg.image_height, cfg.image_width)
         if image.dim() != 4 or tuple(image.shape[1:]) != expected:
             raise ValueError(f"image shape {tuple(image.shape)} != [B, {expected[0]}, "
                              f"{cfg.image_height}, {cfg.image_width}]")
+        return self.encoder(image.float() / 255.0 if image.dtype == torch.uint8
+                            else image.float())
+
+    def _encode(self, image: torch.Tensor, speed: torch.Tensor, command: torch.Tensor,
+                target_point: torch.Tensor) -> tuple[torch.Tensor, ...]:
+        """Checked inputs -> feature map, its mean, measurement embedding, scaled target."""
+        cfg = self.cfg
         if command.dtype.is_floating_point:
             raise ValueError(f"command must be an integer tensor, got {command.dtype}")
         if bool(((command < 1) | (command > N_COMMANDS)).any()):
             raise ValueError(f"command values must be RoadOption 1..{N_COMMANDS}")
-        x = image.float() / 255.0 if image.dtype == torch.uint8 else image.float()
         speed = speed.float().reshape(-1)
         tp = target_point.float() / cfg.target_scale
-        fmap, pooled = self.encoder(x)
+        fmap, pooled = self._frame_features(image)
         meas = self.measurements(torch.cat(
             [speed[:, None] / cfg.speed_scale, F.one_hot(command - 1, N_COMMANDS).float(), tp], 1))
         return fmap, pooled, meas, tp
@@ -244,18 +250,23 @@ def optimized_for_inference(net: TgcpNet, image_shape: tuple[int, int, int]) -> 
     constants, conv + ReLU fuse, the convs run as oneDNN kernels where torch has them. The
     same outputs to float rounding (about 1e-5 on the shipped checkpoint), in about 3/4 of
     the eager agent's time per slot at batch 1 (docs/learning)."""
-    import warnings
-
     example = (torch.zeros((1, *image_shape), dtype=torch.uint8), torch.zeros(1),
                torch.full((1,), N_COMMANDS, dtype=torch.int64), torch.zeros(1, 2))
+    return traced(ActingNet(net).eval(), example)
+
+
+def traced(module: nn.Module, example: tuple[torch.Tensor, ...]) -> nn.Module:
+    """``module`` (eval mode) traced on ``example``, frozen and optimised for inference."""
+    import warnings
+
     with warnings.catch_warnings(), torch.no_grad():
         # the input checks are Python branches the trace drops: the caller's inputs are valid
         warnings.simplefilter("ignore", torch.jit.TracerWarning)
         # torch 2.13 deprecates torch.jit for torch.compile, which needs a C++ toolchain and
         # compiles in every worker process; the pinned torch runs this pass, needing neither
         warnings.filterwarnings("ignore", r"`torch\.jit\.\w+` is deprecated", DeprecationWarning)
-        traced = torch.jit.trace(ActingNet(net).eval(), example, check_trace=False)
-        return torch.jit.optimize_for_inference(torch.jit.freeze(traced))
+        trace = torch.jit.trace(module, example, check_trace=False)
+        return torch.jit.optimize_for_inference(torch.jit.freeze(trace))
 
 
 def _beta_params(raw: torch.Tensor) -> torch.Tensor:
