@@ -74,3 +74,41 @@ def test_future_slots_fewer_than_every_learner_trains_on_is_refused_before_colle
     assert ("collect.future_slots=3 is fewer future actions than any learning agent trains "
             "on (dtcp: 20, tgcp: 20); set collect.future_slots>=20") in err
     assert not (tmp_path / "set").exists()
+
+
+def test_a_driver_behind_a_link_keeps_the_last_frame_that_decoded() -> None:
+    from types import SimpleNamespace
+
+    from tocd_bench.contract import Action, Decoded, Measurements
+    from tocd_bench.data.collect import Driver
+
+    seen = []
+
+    class Recorder:  # the driver's agent: records the frames it is shown
+        consumes = frozenset({"image"})
+        reads_privileged = False
+
+        def seed(self, rng) -> None: ...
+
+        def act(self, obs) -> Action:
+            seen.append(None if obs.image is None else int(obs.image[0, 0, 0]))
+            return Action()
+
+    class Link:  # frames 1 and 3 decode, frame 2 does not
+        codec = channel = SimpleNamespace(seed=lambda rng: None)
+
+        def send(self, image):
+            ok = int(image[0, 0, 0]) != 2
+            return SimpleNamespace(decoded=Decoded(image=image if ok else None, ok=ok),
+                                   csi=None)
+
+    driver = Driver(Recorder(), "recorder", Link())
+    m = Measurements(speed=0.0, command=4, target_point=np.zeros(2, np.float32), timestamp=0)
+    for slot, value in enumerate((1, 2, 3)):
+        frame = np.full((2, 2, 3), value, np.uint8)
+        driver.act(SimpleNamespace(measurements=m, image=frame, privileged=None), slot)
+    assert seen == [1, 1, 3]
+    driver.seed(np.random.SeedSequence(0), np.random.SeedSequence(1))  # a new episode
+    driver.act(SimpleNamespace(measurements=m, image=np.full((2, 2, 3), 2, np.uint8),
+                               privileged=None), 0)
+    assert seen[-1] is None  # nothing held from the last episode

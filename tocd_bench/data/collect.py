@@ -154,14 +154,18 @@ def _observed_by(agent: Agent, obs: Any, slot: int) -> EdgeObservation:
 @dataclass
 class Driver:
     """The DAgger learner and what it sees the frames through: ``transport`` (a codec and
-    a channel, no delay) or, if ``None``, the camera's frames as they are."""
+    a channel, no delay; a frame that fails to decode is replaced by the last good one, as
+    the loop's ``hold`` policy does) or, if ``None``, the camera's frames as they are."""
 
     agent: Agent
     name: str
     transport: Transport | None = None
+    _held: Any = None  # the last frame that decoded
 
     def seed(self, agent_ss: np.random.SeedSequence, link_ss: np.random.SeedSequence) -> None:
+        """A new episode's streams (its frames held so far forgotten)."""
         self.agent.seed(np.random.default_rng(agent_ss))
+        self._held = None
         if self.transport is not None:
             codec_ss, channel_ss = link_ss.spawn(2)
             self.transport.codec.seed(np.random.default_rng(codec_ss))
@@ -171,7 +175,10 @@ class Driver:
         seen = _observed_by(self.agent, obs, slot)
         if self.transport is not None:
             sent = self.transport.send(obs.image)
-            seen.image, seen.latent, seen.csi = sent.decoded.image, sent.decoded.latent, sent.csi
+            if sent.decoded.ok or self._held is None:
+                self._held = sent
+            seen.image, seen.latent = self._held.decoded.image, self._held.decoded.latent
+            seen.csi = self._held.csi
         try:
             return self.agent.act(seen).clipped()
         except Exception as exc:
