@@ -228,34 +228,40 @@ class TgcpNet(nn.Module):
 
 
 class ActingNet(nn.Module):
-    """What an agent acting now reads of :class:`TgcpNet`, as a tuple (traceable).
+    """What an agent reads of :class:`TgcpNet` each slot, as a tuple (traceable).
 
     Input: as :meth:`TgcpNet.forward`. Output: ``waypoints`` [B, n_waypoints, 2] [m];
-    ``alpha``, ``beta`` [B, 2] of the current control step.
+    ``alpha``, ``beta`` [B, steps, 2] of the control steps decoded: the current one, and
+    with ``future`` every future one too.
     """
 
-    def __init__(self, net: TgcpNet):
+    def __init__(self, net: TgcpNet, future: bool = False):
         super().__init__()
-        self.net = net
+        self.net, self.future = net, future
 
-    def forward(self, image: torch.Tensor, speed: torch.Tensor, command: torch.Tensor,
+    def forward(self, first: torch.Tensor, speed: torch.Tensor, command: torch.Tensor,
                 target_point: torch.Tensor) -> tuple[torch.Tensor, ...]:
-        out = self.net(image, speed, command, target_point, future=False)
-        return out["waypoints"], out["alpha"][:, 0], out["beta"][:, 0]
+        out = self.net(first, speed, command, target_point, future=self.future)
+        return out["waypoints"], out["alpha"], out["beta"]
 
 
-def optimized_for_inference(net: TgcpNet, image_shape: tuple[int, int, int]) -> nn.Module:
-    """:class:`ActingNet` of ``net`` (eval mode) traced at batch 1 on frames of
-    ``image_shape`` [C, H, W] (uint8), frozen and optimised for inference: weights become
-    constants, conv + ReLU fuse, the convs run as oneDNN kernels where torch has them. The
-    same outputs to float rounding (about 1e-5 on the shipped checkpoint), in about 3/4 of
-    the eager agent's time per slot at batch 1 (docs/learning)."""
-    example = (torch.zeros((1, *image_shape), dtype=torch.uint8), torch.zeros(1),
-               torch.full((1,), N_COMMANDS, dtype=torch.int64), torch.zeros(1, 2))
-    return traced(ActingNet(net).eval(), example)
+def acting_net(net: TgcpNet, first: torch.Tensor, future: bool = False,
+               optimize: bool = True) -> nn.Module:
+    """:class:`ActingNet` of ``net`` (eval mode); with ``optimize``, traced at batch 1 on
+    ``first`` (an example of the network's first input, ``[1, ...]``: a uint8 frame, or a
+    latent), frozen and optimised for inference: weights become constants, conv + ReLU fuse,
+    the convs run as oneDNN kernels where torch has them. The same outputs to float rounding
+    (about 1e-5 on the shipped TGCP), in about 3/4 of the eager agent's time per slot at
+    batch 1 (docs/learning)."""
+    acting = ActingNet(net, future).eval()
+    if not optimize:
+        return acting
+    example = (first, torch.zeros(1), torch.full((1,), N_COMMANDS, dtype=torch.int64),
+               torch.zeros(1, 2))
+    return _traced(acting, example)
 
 
-def traced(module: nn.Module, example: tuple[torch.Tensor, ...]) -> nn.Module:
+def _traced(module: nn.Module, example: tuple[torch.Tensor, ...]) -> nn.Module:
     """``module`` (eval mode) traced on ``example``, frozen and optimised for inference."""
     import warnings
 

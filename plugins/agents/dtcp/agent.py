@@ -81,8 +81,8 @@ class DtcpAgent(TcpAgent):
         from tocd_bench.train import checkpoint
 
         from .._tcp.config import TgcpNetConfig
-        from .._tcp.network import traced
-        from .network import DtcpActing, DtcpNet
+        from .._tcp.network import acting_net
+        from .network import DtcpNet
 
         def build(meta: dict[str, Any]) -> DtcpNet:
             self._strides.update(waypoint=int(meta["waypoint_stride"]),
@@ -95,10 +95,8 @@ class DtcpAgent(TcpAgent):
         if self.cfg.threads is not None:
             torch.set_num_threads(int(self.cfg.threads))
         self._net = net.eval()
-        acting = DtcpActing(self._net).eval()
-        example = (torch.zeros(1, net.latent_channels, *net.cfg.feature_size()),
-                   torch.zeros(1), torch.full((1,), 4, dtype=torch.int64), torch.zeros(1, 2))
-        self._acting = traced(acting, example) if self.cfg.optimize else acting
+        latent = torch.zeros(1, net.latent_channels, *net.cfg.feature_size())
+        self._acting = acting_net(self._net, latent, future=True, optimize=self.cfg.optimize)
         cfg = self.cfg
         self._controller = TrajectoryController(
             self.require_vehicle(), self.tau, self._strides["waypoint"] * self.tau, cfg.speed,

@@ -70,17 +70,3 @@ class DtcpNet(TgcpNet):
                              f"{', '.join(map(str, expected))}]")
         return self.encoder(latent.float())
 
-
-class DtcpActing(nn.Module):
-    """What the agent reads of :class:`DtcpNet` each slot, as a tuple (traceable): the
-    ``waypoints`` [B, n_waypoints, 2] [m] and every control step's ``alpha``, ``beta``
-    [B, 1 + n_future_ctrl, 2]."""
-
-    def __init__(self, net: DtcpNet) -> None:
-        super().__init__()
-        self.net = net
-
-    def forward(self, latent: torch.Tensor, speed: torch.Tensor, command: torch.Tensor,
-                target_point: torch.Tensor) -> tuple[torch.Tensor, ...]:
-        out = self.net(latent, speed, command, target_point)
-        return out["waypoints"], out["alpha"], out["beta"]

@@ -48,7 +48,7 @@ class TgcpAgent(TcpAgent):
 
         from tocd_bench.train import checkpoint
 
-        from .._tcp.network import ActingNet, TgcpNet, optimized_for_inference
+        from .._tcp.network import TgcpNet, acting_net
 
         strides: dict[str, int] = {}
 
@@ -62,9 +62,8 @@ class TgcpAgent(TcpAgent):
         if self.cfg.threads is not None:
             torch.set_num_threads(int(self.cfg.threads))
         self._net = fold_batch_norm(net.eval())
-        shape = (3, net.cfg.image_height, net.cfg.image_width)
-        self._acting = (optimized_for_inference(self._net, shape) if self.cfg.optimize
-                        else ActingNet(self._net))
+        frame = torch.zeros((1, 3, net.cfg.image_height, net.cfg.image_width), dtype=torch.uint8)
+        self._acting = acting_net(self._net, frame, optimize=self.cfg.optimize)
         cfg = self.cfg
         self._controller = TrajectoryController(
             self.require_vehicle(), self.tau, strides["waypoint"] * self.tau, cfg.speed,
@@ -98,7 +97,7 @@ class TgcpAgent(TcpAgent):
                 torch.tensor([m.speed], dtype=torch.float32),
                 torch.tensor([int(m.command)], dtype=torch.int64),
                 torch.from_numpy(np.asarray(m.target_point, np.float32))[None])
-            ctrl = beta_to_action(alpha[0], beta[0], self.cfg.action_estimate).numpy()
+            ctrl = beta_to_action(alpha[0, 0], beta[0, 0], self.cfg.action_estimate).numpy()
         waypoints = waypoints[0].numpy()
         traj = self._controller(waypoints, float(m.speed))
         control = control_command(float(ctrl[0]), float(ctrl[1]))
