@@ -8,8 +8,8 @@ JSCC-VIB and DTCP, until they exist) is *not available*: listed, never run.
 
 ``paper`` scale is every point of the paper's figures on ``eval=paper`` (8 sections x 4
 weathers x 3 repetitions = 96 episodes a point); ``quick`` keeps a point or two of a few
-curves, one weather and one repetition (8 episodes a point), for a first look in about 15
-minutes.
+curves, one weather and one repetition (8 episodes a point), for a first look in about 18
+minutes on 2 cores.
 """
 
 from __future__ import annotations
