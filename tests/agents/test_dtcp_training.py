@@ -67,6 +67,8 @@ def test_a_short_joint_training_lowers_the_loss_and_the_pair_drives(sandbox, dat
                  f"hydra.run.dir={tmp_path / 'dagger-job'}"]) == 0
     shard = Dataset(tmp_path / "dagger").load_shard(0)
     assert shard["perturbed"].all() and len(shard["speed"]) == 12  # the pair's commands
+    # it drove from latents: without one DTCP holds the brake (steer 0, throttle 0, brake 1)
+    assert not (shard["executed"] == (0.0, 0.0, 1.0)).all()
     plugins = json.loads((tmp_path / "dagger" / "manifest.json").read_text())["recipe"][
         "versions"]["plugins"]
     assert (plugins["driver"]["name"], plugins["driver_codec"]["name"],
